@@ -1,0 +1,54 @@
+"""Exceptions raised by aprmpc.
+
+Every error subclasses a builtin users already catch (``ValueError``,
+``FileNotFoundError``, ``RuntimeError``) and says what to do about it.
+"""
+
+from __future__ import annotations
+
+
+class AprmpcError(Exception):
+    """Base class of every aprmpc error."""
+
+
+class RobotNotFound(AprmpcError, KeyError):
+    """A robot name is neither a known robot nor an existing URDF path.
+
+    Parameters
+    ----------
+    name : str
+        The name that was asked for.
+    known : list of str
+        The names ``load_robot`` accepts.
+    """
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        self.name = name
+        self.known = sorted(known)
+        super().__init__(
+            f"unknown robot {name!r}: known robots are {', '.join(self.known)}, "
+            "or give the path of a URDF file"
+        )
+
+    def __str__(self) -> str:  # KeyError would quote the message otherwise
+        return str(self.args[0])
+
+
+class RobotFileError(AprmpcError, ValueError):
+    """A URDF file is missing, unreadable or malformed; the message names the file."""
+
+
+class UnsupportedRobot(AprmpcError, ValueError):
+    """The model loads but aprmpc cannot control it (e.g. ``nq != nv``)."""
+
+
+class DimensionError(AprmpcError, ValueError):
+    """An array argument has the wrong shape; the message names the argument."""
+
+
+class NonFiniteError(AprmpcError, ValueError):
+    """An array argument holds NaN or infinity; the message names the argument."""
+
+
+class RecordError(AprmpcError, ValueError):
+    """A run record on disk is damaged, truncated or of another format version."""

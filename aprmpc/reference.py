@@ -1,0 +1,184 @@
+"""Joint-space references ``t -> (q_r, v_r, a_r)`` with analytic derivatives.
+
+Any callable with that signature is accepted by the controllers; the classes here
+are the ones the paper and the benchmarks use. Each also evaluates a whole time
+grid at once (:meth:`Reference.sample`) so a controller can fill its horizon with
+one vectorised call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ._validation import as_vector
+from .exceptions import DimensionError
+
+ReferenceFn = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+class Reference:
+    """Base class: subclasses implement :meth:`sample` on a time grid."""
+
+    nq: int
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Evaluate on times ``t`` [s], shape (N,); returns three arrays of shape (N, nq)."""
+        raise NotImplementedError
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, v, a = self.sample(np.array([float(t)]))
+        return q[0], v[0], a[0]
+
+
+class MultiSine(Reference):
+    r"""``q_r,i(t) = c_i + Σ_k a_ik sin(ω_ik t + φ_ik)``.
+
+    Parameters
+    ----------
+    amplitudes, frequencies, phases : array_like, shape (nq, K) or (nq,)
+        Amplitudes [rad], angular frequencies [rad/s], phases [rad].
+    offset : array_like, shape (nq,), optional
+        Centre configuration ``c`` [rad]; zeros by default.
+    """
+
+    def __init__(self, amplitudes, frequencies, phases=None, offset=None) -> None:
+        a = np.atleast_2d(np.asarray(amplitudes, dtype=float))
+        if a.shape[0] == 1 and np.ndim(amplitudes) == 1:
+            a = a.T
+        w = np.asarray(frequencies, dtype=float).reshape(a.shape)
+        p = np.zeros_like(a) if phases is None else np.asarray(phases, float).reshape(a.shape)
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w)) and np.all(np.isfinite(p))):
+            raise ValueError("amplitudes, frequencies and phases must be finite")
+        self.nq = a.shape[0]
+        self.amplitudes, self.frequencies, self.phases = a, w, p
+        self.offset = np.zeros(self.nq) if offset is None else as_vector(offset, self.nq, "offset")
+
+    def sample(self, t):
+        t = np.asarray(t, dtype=float).reshape(-1, 1, 1)
+        arg = self.frequencies * t + self.phases  # (N, nq, K)
+        s, c = np.sin(arg), np.cos(arg)
+        a, w = self.amplitudes, self.frequencies
+        q = self.offset + (a * s).sum(axis=-1)
+        v = (a * w * c).sum(axis=-1)
+        acc = -(a * w * w * s).sum(axis=-1)
+        return q, v, acc
+
+
+class PaperReference(MultiSine):
+    """The paper's §5.1 reference ``q_r = [0.5 sin 1.5t, 0.3 sin 1.2t, 0.4 sin 1.6t]``.
+
+    For an arm with ``nq != 3`` the amplitude and frequency patterns repeat over the
+    joints (0.5, 0.3, 0.4 rad; 1.5, 1.2, 1.6 rad/s), scaled by ``scale`` and centred on
+    ``offset`` (e.g. ``robot.q_home``).
+    """
+
+    AMPLITUDES = (0.5, 0.3, 0.4)
+    FREQUENCIES = (1.5, 1.2, 1.6)
+
+    def __init__(self, nq: int = 3, offset=None, scale: float = 1.0) -> None:
+        idx = np.arange(nq) % 3
+        super().__init__(
+            scale * np.array(self.AMPLITUDES)[idx], np.array(self.FREQUENCIES)[idx], offset=offset
+        )
+
+
+class MinimumJerk(Reference):
+    r"""Smooth point-to-point move ``q0 → q1`` over ``[t0, t0 + T]``, at rest outside.
+
+    ``q(s) = q0 + (q1 − q0)(10 s³ − 15 s⁴ + 6 s⁵)``, ``s = (t − t0)/T``.
+
+    Parameters
+    ----------
+    q0, q1 : array_like, shape (nq,)
+        Start and goal configurations [rad].
+    duration : float
+        Move time ``T`` [s], > 0.
+    t0 : float
+        Start time [s].
+    """
+
+    def __init__(self, q0, q1, duration: float, t0: float = 0.0) -> None:
+        q0 = np.asarray(q0, dtype=float)
+        self.nq = q0.size
+        self.q0 = as_vector(q0, self.nq, "q0")
+        self.q1 = as_vector(q1, self.nq, "q1")
+        if not duration > 0:
+            raise ValueError(f"duration must be > 0, got {duration}")
+        self.duration, self.t0 = float(duration), float(t0)
+
+    def sample(self, t):
+        T = self.duration
+        s = np.clip((np.asarray(t, dtype=float) - self.t0) / T, 0.0, 1.0)[:, None]
+        dq = self.q1 - self.q0
+        pos = 10 * s**3 - 15 * s**4 + 6 * s**5
+        vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+        acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+        return self.q0 + dq * pos, dq * vel, dq * acc
+
+
+class Constant(Reference):
+    """Hold a configuration ``q`` at rest (a regulation task)."""
+
+    def __init__(self, q) -> None:
+        q = np.asarray(q, dtype=float)
+        self.nq = q.size
+        self.q = as_vector(q, self.nq, "q")
+
+    def sample(self, t):
+        n = np.asarray(t).size
+        z = np.zeros((n, self.nq))
+        return self.q + z, z, z.copy()
+
+
+class CallableReference(Reference):
+    """Wrap a user callable ``t -> (q_r, v_r, a_r)`` and check its output sizes."""
+
+    def __init__(self, fn: ReferenceFn, nq: int) -> None:
+        if not callable(fn):
+            raise TypeError(f"reference must be callable t -> (q_r, v_r, a_r), got {fn!r}")
+        self.fn, self.nq = fn, nq
+
+    def __call__(self, t):
+        out = self.fn(float(t))
+        if len(out) != 3:
+            raise DimensionError("reference must return (q_r, v_r, a_r)")
+        return tuple(as_vector(x, self.nq, name) for x, name in zip(out, ("q_r", "v_r", "a_r"), strict=False))
+
+    def sample(self, t):
+        rows = [self(ti) for ti in np.asarray(t, dtype=float).ravel()]
+        return tuple(np.array([r[i] for r in rows]) for i in range(3))
+
+
+def as_reference(ref: Reference | ReferenceFn, nq: int) -> Reference:
+    """Return ``ref`` as a :class:`Reference` of size ``nq`` (wrapping plain callables)."""
+    if isinstance(ref, Reference):
+        if ref.nq != nq:
+            raise DimensionError(f"reference has nq={ref.nq}, robot has nq={nq}")
+        return ref
+    return CallableReference(ref, nq)
+
+
+def default_reference(robot, scale: float = 1.0) -> Reference:
+    """The paper's reference for the paper's arm; for other arms the same pattern centred
+    on ``robot.q_home`` with amplitudes limited to 40 % of each joint's half range."""
+    nq = robot.nq
+    if robot.name == "three_link":
+        return PaperReference(3, scale=scale)
+    ref = PaperReference(nq, offset=robot.q_home, scale=scale)
+    half = 0.4 * np.minimum(robot.q_home - robot.q_min, robot.q_max - robot.q_home)
+    ref.amplitudes = np.minimum(ref.amplitudes, np.maximum(half, 0.0)[:, None])
+    return ref
+
+
+__all__ = [
+    "CallableReference",
+    "Constant",
+    "MinimumJerk",
+    "MultiSine",
+    "PaperReference",
+    "Reference",
+    "as_reference",
+    "default_reference",
+]
