@@ -31,16 +31,22 @@ def window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray
     return mask
 
 
+def _select(arr, t, window):
+    if t is None:
+        if window is not None:
+            raise ValueError("a window needs the sample times t")
+        return arr
+    t = np.asarray(t, dtype=float)
+    if t.shape != (arr.shape[0],):
+        raise DimensionError(f"t must have shape ({arr.shape[0]},), got {t.shape}")
+    return arr[window_mask(t, window)]
+
+
 def _errors(q, q_ref, t, window):
     q, q_ref = np.asarray(q, float), np.asarray(q_ref, float)
     if q.shape != q_ref.shape or q.ndim != 2:
         raise DimensionError(f"q and q_ref must both be (T, nq), got {q.shape} and {q_ref.shape}")
-    e = q - q_ref
-    if t is None:
-        if window is not None:
-            raise ValueError("a window needs the sample times t")
-        return e
-    return e[window_mask(t, window)]
+    return _select(q - q_ref, t, window)
 
 
 def rmse(q, q_ref, t=None, window=None) -> float:
@@ -65,16 +71,16 @@ def iafv(u, t=None, window=None) -> float:
     u = np.asarray(u, float)
     if u.ndim != 2:
         raise DimensionError(f"u must be (T, nu), got {u.shape}")
-    if t is not None:
-        u = u[window_mask(t, window)]
+    u = _select(u, t, window)
     return float(np.abs(np.diff(u, axis=0)).sum())
 
 
 def effort(u, t=None, window=None) -> float:
     """RMS torque over joints and samples [N·m]."""
     u = np.asarray(u, float)
-    if t is not None:
-        u = u[window_mask(t, window)]
+    if u.ndim != 2:
+        raise DimensionError(f"u must be (T, nu), got {u.shape}")
+    u = _select(u, t, window)
     return float(np.sqrt(np.mean(u**2)))
 
 

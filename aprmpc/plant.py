@@ -55,7 +55,7 @@ class PlantConfig:
     dt : float
         RK4 substep [s].
     seed : int
-        Seed of the measurement-noise generator.
+        Seed of the torque- and measurement-noise generators.
     """
 
     mass_scale: dict[int, float] | np.ndarray | None = None
@@ -65,6 +65,7 @@ class PlantConfig:
     coulomb_eps: float = 0.01
     disturbance: DisturbanceFn | None = None
     saturate: bool = True
+    torque_noise: float | np.ndarray = 0.0
     noise_q: float | np.ndarray = 0.0
     noise_v: float | np.ndarray = 0.0
     dt: float = 1e-3
@@ -122,7 +123,8 @@ class Plant:
     last_torque : ndarray, shape (nv,)
         Torque applied over the last sample (after saturation) [N·m].
     last_disturbance : ndarray, shape (nv,)
-        Disturbance torque at the start of the last sample [N·m].
+        Disturbance torque (callable plus per-sample random torque, without friction)
+        at the start of the last sample [N·m].
     """
 
     def __init__(self, robot: RobotModel, config: PlantConfig | None = None) -> None:
@@ -136,6 +138,7 @@ class Plant:
         self.nv = n
         self._viscous = broadcast_vector(config.viscous, n, "viscous")
         self._coulomb = broadcast_vector(config.coulomb, n, "coulomb")
+        self._torque_noise = broadcast_vector(config.torque_noise, n, "torque_noise")
         self._noise_q = broadcast_vector(config.noise_q, n, "noise_q")
         self._noise_v = broadcast_vector(config.noise_v, n, "noise_v")
         self._has_friction = bool(np.any(self._viscous) or np.any(self._coulomb))
@@ -147,6 +150,7 @@ class Plant:
         self.x = as_vector(x0, 2 * self.nv, "x0").copy()
         self.t = float(t0)
         self._rng = np.random.default_rng(self.config.seed)
+        self._torque_rng = np.random.default_rng([self.config.seed, 1])
         self.last_torque = np.zeros(self.nv)
         self.last_disturbance = np.zeros(self.nv)
         return self.measure()
@@ -161,16 +165,25 @@ class Plant:
         noise[n:] *= self._noise_v
         return self.x + noise
 
+    def disturbance_torque(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The disturbance callable's torque at ``(t, q, v)`` [N·m] (zeros without one)."""
+        if self.config.disturbance is None:
+            return np.zeros(self.nv)
+        w = np.array(self.config.disturbance(t, q, v), dtype=float)
+        if w.shape != (self.nv,):
+            raise DimensionError(f"disturbance must return shape ({self.nv},), got {w.shape}")
+        return w
+
+    def friction_torque(self, v: np.ndarray) -> np.ndarray:
+        """Viscous plus smoothed Coulomb friction torque at speed ``v`` [N·m]."""
+        return -(self._viscous * v + self._coulomb * np.tanh(v / self.config.coulomb_eps))
+
     def external_torque(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Friction plus disturbance torque at ``(t, q, v)`` [N·m]."""
-        tau = np.zeros(self.nv)
+        """Friction plus disturbance torque at ``(t, q, v)`` [N·m] (without the
+        per-sample random torque)."""
+        tau = self.disturbance_torque(t, q, v)
         if self._has_friction:
-            tau -= self._viscous * v + self._coulomb * np.tanh(v / self.config.coulomb_eps)
-        if self.config.disturbance is not None:
-            w = np.asarray(self.config.disturbance(t, q, v), dtype=float)
-            if w.shape != (self.nv,):
-                raise DimensionError(f"disturbance must return shape ({self.nv},), got {w.shape}")
-            tau += w
+            tau += self.friction_torque(v)
         return tau
 
     def _f(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -186,7 +199,9 @@ class Plant:
         NonFiniteError
             If ``tau`` holds NaN/inf, or the integration diverged.
         """
-        tau = as_vector(tau, self.nv, "tau")
+        if not (np.isfinite(Ts) and Ts > 0):
+            raise ValueError(f"Ts must be a finite number > 0, got {Ts}")
+        tau = as_vector(tau, self.nv, "tau").copy()
         if self.config.saturate:
             tm = self.robot.tau_max
             tau = np.clip(tau, -tm, tm)
@@ -196,8 +211,9 @@ class Plant:
         h = Ts / steps
         q, v = self.x[:n].copy(), self.x[n:].copy()
         t = self.t
-        if self.config.disturbance is not None:
-            self.last_disturbance = self.external_torque(t, q, v)
+        held = self._torque_noise * self._torque_rng.uniform(-1.0, 1.0, n)
+        self.last_disturbance = self.disturbance_torque(t, q, v) + held
+        tau = tau + held
         f = self._f
         for _ in range(steps):
             a1 = f(t, q, v, tau)

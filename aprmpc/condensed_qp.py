@@ -1,0 +1,157 @@
+r"""The nominal MPC problem (paper eqs. 28-33) in condensed form, solved by dense ProxQP.
+
+Error coordinates ``e = x - x_r`` and inputs ``δu = u - u_ff`` with the affine model
+``e_{j+1} = Â e_j + B̂ δu_j + D_j`` give the stacked prediction
+``E = G δU + E_free`` with ``G`` block lower-triangular (blocks ``Â^{i-j} B̂``) and
+``E_free = Φ e_0 + Ψ vec(D)``. The QP in ``δU ∈ R^{Np nu}`` is
+
+.. math::
+
+    \min_{\delta U} \tfrac12 \delta U^\top (G^\top \bar Q G + \bar R)\,\delta U
+        + (G^\top \bar Q E_{free})^\top \delta U
+    \quad\text{s.t.}\quad l \le G\,\delta U \le u, \quad l_b \le \delta U \le u_b
+
+with ``Q̄ = blkdiag(Q, …, Q, H)``, the state (and terminal-set) bounds as the rows of
+``G`` and the input bounds as ProxQP box constraints. The QP object is built once;
+every step updates its matrices in place and warm-starts from the shifted solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import proxsuite
+
+_PROXQP = proxsuite.proxqp
+SOLVED = _PROXQP.PROXQP_SOLVED
+
+
+@dataclass
+class QPSettings:
+    """ProxQP settings used by the MPC.
+
+    Attributes
+    ----------
+    eps_abs : float
+        Absolute primal/dual residual tolerance (on the objective-scaled problem).
+    max_iter : int
+        Iteration limit; reaching it counts as a failure.
+    """
+
+    eps_abs: float = 1e-6
+    eps_rel: float = 0.0
+    max_iter: int = 500
+    verbose: bool = False
+
+
+class CondensedQP:
+    """Builds, updates and solves the condensed MPC QP for fixed sizes.
+
+    Parameters
+    ----------
+    nx, nu, Np : int
+        State and input sizes, horizon.
+    Q : ndarray, shape (nx, nx)
+        Stage weight on ``e``.
+    R : ndarray, shape (nu, nu)
+        Stage weight on ``δu``.
+    settings : QPSettings
+    """
+
+    def __init__(self, nx: int, nu: int, Np: int, Q: np.ndarray, R: np.ndarray,
+                 settings: QPSettings | None = None) -> None:
+        self.nx, self.nu, self.Np = nx, nu, Np
+        self.n = n = Np * nu
+        self.n_in = Np * nx
+        self.settings = settings or QPSettings()
+        # objective scaling: unit mean diagonal for the input weight keeps ProxQP's
+        # absolute tolerance meaningful whatever the user's units
+        self._scale = 1.0 / max(float(np.mean(np.diag(R))), 1e-300)
+        self.Qstack = np.repeat((Q * self._scale)[None], Np, axis=0)  # last block: H
+        self.Rbar = np.kron(np.eye(Np), R * self._scale)
+        # block-Toeplitz gather index: block (i, j) is power i - j, or the zero block Np
+        i, j = np.meshgrid(np.arange(Np), np.arange(Np), indexing="ij")
+        self._tidx = np.where(i >= j, i - j, Np)
+        self._pow = np.zeros((Np + 1, nx, nx))  # A^0..A^{Np-1}, and a zero block at Np
+        self._GB = np.zeros((Np + 1, nx, nu))
+        self._eye = np.eye(nx)
+        self.qp = _PROXQP.dense.QP(n, 0, self.n_in, box_constraints=True)
+        s = self.qp.settings
+        s.eps_abs, s.eps_rel = self.settings.eps_abs, self.settings.eps_rel
+        s.max_iter, s.verbose = self.settings.max_iter, self.settings.verbose
+        s.initial_guess = _PROXQP.InitialGuess.WARM_START
+        self._initialised = False
+        self.x = np.zeros(n)
+        self.z = np.zeros(self.n_in)
+        self.G = np.zeros((self.n_in, n))
+        self.E_free = np.zeros(self.n_in)
+
+    def set_terminal_weight(self, H: np.ndarray) -> None:
+        """Use ``H`` [same units as Q] as the weight of the last predicted error."""
+        self.Qstack[-1] = H * self._scale
+
+    def reset(self) -> None:
+        """Drop the warm start."""
+        self.x[:] = 0.0
+        self.z[:] = 0.0
+
+    def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray) -> None:
+        """Form ``G``, ``E_free`` and the objective for ``(A, B)``, the affine terms
+        ``D`` (shape (Np, nx)) and the initial error ``e0``."""
+        nx, nu, Np = self.nx, self.nu, self.Np
+        P = self._pow
+        P[0] = self._eye
+        P[1] = A
+        k = 2
+        while k < Np:  # doubling: P[k : 2k] = P[0 : k] @ A^k
+            m = min(k, Np - k)
+            np.matmul(P[:m], P[k - 1] @ A, out=P[k : k + m])
+            k += m
+        np.matmul(P[:Np], B, out=self._GB[:Np])
+        G = self._GB[self._tidx].transpose(0, 2, 1, 3).reshape(Np * nx, Np * nu)
+        Psi = P[self._tidx].transpose(0, 2, 1, 3).reshape(Np * nx, Np * nx)
+        # free response: e_j = A^j e0 + sum_{i<j} A^{j-1-i} D_i
+        Ae0 = (P[:Np] @ (A @ e0)).ravel()  # A^{j+1} e0 for j = 0..Np-1
+        self.E_free = Ae0 + Psi @ D.ravel()
+        self.G = G
+        QG = np.matmul(self.Qstack, G.reshape(Np, nx, Np * nu)).reshape(Np * nx, Np * nu)
+        self.H = G.T @ QG + self.Rbar
+        self.g = QG.T @ self.E_free
+
+    def solve(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+              warm_x: np.ndarray, warm_z: np.ndarray) -> tuple[bool, int]:
+        """Solve with state-row bounds ``l, u`` (shape (Np nx,)) and input box ``lb, ub``
+        (shape (Np nu,)), warm-started at ``(warm_x, warm_z)``.
+
+        Returns ``(ok, iterations)``; ``ok`` means solved with a finite solution.
+        """
+        qp = self.qp
+        if not self._initialised:
+            qp.init(self.H, self.g, None, None, self.G, l, u, lb, ub)
+            self._initialised = True
+        else:
+            qp.update(H=self.H, g=self.g, C=self.G, l=l, u=u, l_box=lb, u_box=ub)
+        qp.solve(warm_x, None, None)
+        res = qp.results
+        ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
+        if ok:
+            self.x = res.x
+            self.z = res.z[: self.n_in]
+        return ok, int(res.info.iter)
+
+    def resolve_bounds(self, l: np.ndarray, u: np.ndarray, warm_x, warm_z) -> tuple[bool, int]:
+        """Solve again with new state-row bounds only (e.g. the terminal set relaxed)."""
+        qp = self.qp
+        qp.update(l=l, u=u)
+        qp.solve(warm_x, None, None)
+        res = qp.results
+        ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
+        if ok:
+            self.x = res.x
+            self.z = res.z[: self.n_in]
+        return ok, int(res.info.iter)
+
+    def predicted_errors(self, dU: np.ndarray) -> np.ndarray:
+        """``E = G δU + E_free`` as shape (Np, nx)."""
+        return (self.G @ dU + self.E_free).reshape(self.Np, self.nx)

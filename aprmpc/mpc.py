@@ -1,0 +1,359 @@
+r"""Linearised MPC, optionally adaptive and tube-robust: the paper's APRMPC and its MPC baseline.
+
+One control step at time ``t`` with measured state ``x``:
+
+1. **Reference horizon** ``x_r(t + jTs)`` and feedforward ``u_ff = RNEA(q_r, v_r, a_r)``
+   (:class:`~aprmpc.horizon.ReferenceHorizon`, shifted from the previous step).
+2. **Estimate** (adaptive only): the error ``e = x - x_r`` measured now updates the
+   estimator with the one-step prediction made at the previous step
+   (:class:`~aprmpc.estimator.GradientEstimator`).
+3. **Linearise** the model at ``(x_r(t), u_ff(t))`` with Pinocchio's analytic ABA
+   derivatives and **discretise** by zero-order hold, affine term included.
+4. **Model**: ``e⁺ = Â e + B̂ δu + D_j + d̂`` with ``Â = A + ΔÂ``, ``B̂ = B + ΔB̂``
+   (estimated corrections), ``D_j`` the affine term that carries the linearisation along
+   the moving reference, ``d̂`` the estimated bias.
+5. **QP** (:class:`~aprmpc.condensed_qp.CondensedQP`): condensed, with the state and
+   input constraints tightened along the tube (:mod:`aprmpc.tube`) and a terminal box
+   (:mod:`aprmpc.terminal`); warm-started from the shifted previous solution.
+6. **Check**: a failed or infeasible QP is retried without the terminal set; if that fails
+   too, the shifted previous plan plus the ancillary feedback is applied (the candidate
+   of the paper's Theorem 2), and the step is counted. Never NaN.
+7. **Apply** ``u = u_ff + δu*(0) + K_f (x - x̄)``; here the nominal initial state is the
+   measured one, ``x̄(k|k) = x(k)``, so the ancillary term acts in the tube's
+   tightening and in the fallback, where ``x̄`` is the previous prediction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ._validation import broadcast_vector
+from .condensed_qp import CondensedQP, QPSettings
+from .controller import Controller
+from .discretize import ZOHDiscretizer
+from .estimator import GradientEstimator
+from .horizon import ReferenceHorizon
+from .terminal import lqr, terminal_box
+from .tube import tube_halfwidths
+
+QP_OK, QP_RELAXED, QP_FALLBACK = 0, 1, 2
+
+
+@dataclass
+class MPCSettings:
+    """Settings of :class:`RobustAdaptiveMPC` (all the choices the paper leaves open).
+
+    Attributes
+    ----------
+    Np : int
+        Prediction horizon (number of inputs); the paper uses 10.
+    q_weight, v_weight : float or array_like, shape (nq,)
+        Diagonal of ``Q`` on position [1/rad²] and velocity [s²/rad²] errors.
+    r_weight : float or array_like, shape (nu,)
+        Diagonal of ``R`` on ``δu = u − u_ff`` [1/(N·m)²].
+    adaptive : bool
+        Run the estimator (APRMPC) or not (MPC baseline).
+    lam : float
+        The paper's λ: gradient gain of the ``[ΔA ΔB]`` estimate, normalised regressor.
+    bias_gain : float
+        Gain γ of the bias (affine-term) estimate, in [0, 1].
+    theta_radius : float
+        Projection radius of the scaled ``[ΔA ΔB]`` estimate, relative to the Frobenius
+        norm of the scaled nominal ``[A B]``.
+    bias_bound : float
+        Bound of the bias as a fraction of the torque limits, mapped through ``|B|``.
+    x_scale_q, x_scale_v, u_scale : float
+        Regressor scales: 1 unit of the scaled regressor is this many rad, rad/s, and
+        this fraction of the torque limit.
+    tube : bool
+        Tighten constraints by the tube of the error dynamics (APRMPC) or not (MPC).
+    w_bound : float or array_like
+        Half-widths of the torque disturbance set W the tube absorbs [N·m]; a scalar
+        is a fraction of each torque limit when ``w_relative``.
+    w_relative : bool
+        Read a scalar ``w_bound`` as a fraction of the torque limits.
+    feedback : {"velocity", "lqr"}
+        Ancillary gain ``K_f``: the paper's velocity-only ``[0 | -diag(J_i ω_f)]`` or the
+        LQR gain of the terminal weight.
+    kf_bandwidth : float
+        ``ω_f`` of the velocity-only gain [rad/s].
+    terminal_constraint : bool
+        Constrain the last predicted error to the terminal box.
+    terminal_input_share : float
+        Share of the (tightened) torque range the terminal LQR law may use.
+    v_limit_share, q_limit_margin : float
+        Velocity constraint as a share of the URDF velocity limits; margin kept from
+        the URDF position limits [rad].
+    qp : QPSettings
+    """
+
+    Np: int = 10
+    q_weight: float | np.ndarray = 1e4
+    v_weight: float | np.ndarray = 1e2
+    r_weight: float | np.ndarray = 1e-4
+    adaptive: bool = True
+    lam: float = 0.01
+    bias_gain: float = 0.5
+    theta_radius: float = 0.5
+    bias_bound: float = 0.5
+    x_scale_q: float = 0.01
+    x_scale_v: float = 0.1
+    u_scale: float = 0.1
+    tube: bool = True
+    w_bound: float | np.ndarray = 0.02
+    w_relative: bool = True
+    feedback: str = "velocity"
+    kf_bandwidth: float = 20.0
+    terminal_constraint: bool = True
+    terminal_input_share: float = 0.5
+    v_limit_share: float = 1.0
+    q_limit_margin: float = 0.0
+    qp: QPSettings | None = None
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first bad field."""
+        if not (isinstance(self.Np, (int, np.integer)) and self.Np >= 1):
+            raise ValueError(f"Np must be an integer >= 1, got {self.Np!r}")
+        if not (np.isfinite(self.lam) and 0 < self.lam < 2):
+            raise ValueError(f"lam must be in (0, 2) (eq. 17), got {self.lam}")
+        if not 0 <= self.bias_gain <= 1:
+            raise ValueError(f"bias_gain must be in [0, 1], got {self.bias_gain}")
+        if self.feedback not in ("velocity", "lqr"):
+            raise ValueError(f"feedback must be 'velocity' or 'lqr', got {self.feedback!r}")
+        for name in ("kf_bandwidth", "theta_radius", "x_scale_q", "x_scale_v", "u_scale"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val > 0):
+                raise ValueError(f"{name} must be > 0, got {val}")
+        if not 0 < self.terminal_input_share <= 1:
+            raise ValueError("terminal_input_share must be in (0, 1]")
+
+
+class RobustAdaptiveMPC(Controller):
+    """Adaptive, tube-robust linearised MPC on dense ProxQP.
+
+    Parameters
+    ----------
+    robot : RobotModel
+    reference : Reference or callable ``t -> (q_r, v_r, a_r)``
+    Ts : float
+        Sampling time [s].
+    settings : MPCSettings, optional
+    **overrides
+        Fields of :class:`MPCSettings` to change, e.g. ``Np=20, lam=0.1``.
+    """
+
+    name = "aprmpc"
+
+    def __init__(self, robot, reference, Ts=0.01, settings: MPCSettings | None = None,
+                 **overrides):
+        super().__init__(robot, reference, Ts)
+        s = settings or MPCSettings()
+        for key, val in overrides.items():
+            if not hasattr(s, key):
+                raise TypeError(f"unknown MPC setting {key!r}")
+            setattr(s, key, val)
+        s.validate()
+        self.cfg = s
+        n, nx, Np = self.nv, self.nx, s.Np
+        self.Np = Np
+        self.Q = np.diag(np.concatenate([broadcast_vector(s.q_weight, n, "q_weight"),
+                                         broadcast_vector(s.v_weight, n, "v_weight")]))
+        self.R = np.diag(broadcast_vector(s.r_weight, n, "r_weight"))
+        if np.any(np.diag(self.Q) < 0) or np.any(np.diag(self.R) <= 0):
+            raise ValueError("q_weight, v_weight must be >= 0 and r_weight > 0")
+        self.horizon = ReferenceHorizon(robot, self.reference, self.Ts, Np)
+        self.zoh = ZOHDiscretizer(nx, n, self.Ts)
+        self.qp = CondensedQP(nx, n, Np, self.Q, self.R, s.qp or QPSettings())
+        wb = np.asarray(s.w_bound, dtype=float)
+        self.w_bar = (broadcast_vector(wb, n, "w_bound") * (self.tau_max if s.w_relative
+                                                            and wb.ndim == 0 else 1.0))
+        self.x_lo = np.concatenate([robot.q_min + s.q_limit_margin, -s.v_limit_share * robot.v_max])
+        self.x_hi = np.concatenate([robot.q_max - s.q_limit_margin, s.v_limit_share * robot.v_max])
+        self._phi_scale = np.concatenate([np.full(n, 1 / s.x_scale_q), np.full(n, 1 / s.x_scale_v),
+                                          1.0 / (s.u_scale * self.tau_max)])
+        self.reset()
+
+    # --------------------------------------------------------------- set-up per run
+    def reset(self, t0: float = 0.0) -> None:
+        """Reset estimator, warm start and terminal/tube ingredients at the reference's
+        start ``t0`` (linearised there)."""
+        super().reset(t0)
+        s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
+        self.horizon.reset()
+        self.horizon.update(t0)
+        Xr, Uff = self.horizon.X, self.horizon.U
+        A_l, B_l = self.robot.linearize(Xr[0, :n], Xr[0, n:], Uff[0], check=False)
+        A, B, _ = self.zoh(A_l, B_l)
+        A, B = A.copy(), B.copy()
+        # ancillary feedback K_f
+        H, K_lqr = lqr(A, B, self.Q, self.R)
+        if s.feedback == "lqr":
+            K_f = K_lqr
+        else:
+            J = np.diag(self.robot.mass_matrix(Xr[0, :n]))
+            K_f = np.hstack([np.zeros((n, n)), -np.diag(J * s.kf_bandwidth)])
+        self.K_f, self.K_lqr, self.H = K_f, K_lqr, H
+        self.qp.set_terminal_weight(H)
+        # tube tightening
+        if s.tube:
+            xt, ut = tube_halfwidths(A + B @ K_f, B, self.w_bar, K_f, Np)
+        else:
+            xt, ut = np.zeros((Np + 1, nx)), np.zeros((Np + 1, n))
+        self.x_tight, self.u_tight = xt, ut
+        self._x_lo = self.x_lo + xt[1:]  # (Np, nx), stages 1..Np
+        self._x_hi = self.x_hi - xt[1:]
+        self._u_hi = self.tau_max - ut[:Np]  # (Np, nu), stages 0..Np-1
+        if np.any(self._x_lo >= self._x_hi) or np.any(self._u_hi <= 0):
+            raise ValueError("the tube tightening leaves no admissible state or input: "
+                             "reduce w_bound or raise the limits")
+        u_margin = s.terminal_input_share * self._u_hi[-1]
+        x_margin = np.concatenate([np.full(n, np.inf), 0.5 * (self._x_hi[-1, n:] - self._x_lo[-1, n:])])
+        self.terminal_halfwidth, self.terminal_alpha = terminal_box(H, K_lqr, u_margin, x_margin)
+        # estimator on the scaled regressor phi = [e; du] * phi_scale
+        theta_nom = np.hstack([A, B]) / self._phi_scale
+        bias_bound = np.abs(B) @ (s.bias_bound * self.tau_max)
+        self.estimator = GradientEstimator(
+            np.zeros((nx, nx + n)), s.lam, normalize=True,
+            theta_radius=s.theta_radius * float(np.linalg.norm(theta_nom)),
+            bias_gain=s.bias_gain, bias_bound=bias_bound) if s.adaptive else None
+        self.qp.reset()
+        self._have_prev = False
+        self._phi = np.zeros(nx + n)
+        self._pred_nom = np.zeros(nx)
+        self._plan = np.zeros((Np, n))  # last applied plan dU, for the fallback
+        self._plan_E = np.zeros((Np, nx))
+        self._plan_age = Np
+        self.fallbacks = 0
+        self.relaxations = 0
+        self.last_dU = np.zeros(Np * n)
+
+    # --------------------------------------------------------------- the step
+    def _step(self, t, x):
+        n, nx, Np = self.nv, self.nx, self.Np
+        info = self.info
+        hz = self.horizon
+        hz.update(t)
+        Xr, Uff = hz.X, hz.U
+        e0 = x - Xr[0]
+        # 2. estimator: the prediction of e(k) made at step k-1
+        est = self.estimator
+        if self._have_prev:
+            y = e0 - self._pred_nom
+            info.pred_error_nominal = float(np.sqrt(y @ y))
+            if est is not None:
+                err = est.update(self._phi, y)
+                info.pred_error = float(np.sqrt(err @ err))
+            else:
+                info.pred_error = info.pred_error_nominal
+        # 3. linearise at the reference point and discretise with the affine term
+        q_r, v_r = Xr[0, :n], Xr[0, n:]
+        A_l, B_l = self.robot.linearize(q_r, v_r, Uff[0], check=False)
+        c = np.concatenate([v_r, hz.Acc[0]]) - A_l @ Xr[0] - B_l @ Uff[0]
+        A, B, d0 = self.zoh(A_l, B_l, c)
+        D = Xr[1:] - Xr[:-1] @ A.T - Uff @ B.T - d0  # reference residual per stage
+        D_nom0 = D[0].copy()
+        # 4. estimated model
+        if est is not None:
+            dtheta = est.theta * self._phi_scale
+            A = A + dtheta[:, :nx]
+            B = B + dtheta[:, nx:]
+            D += est.bias
+        # 5. QP
+        qp = self.qp
+        qp.condense(A, B, D, e0)
+        E_free = qp.E_free
+        ref_next = Xr[1:].ravel()
+        l = self._x_lo.ravel() - ref_next - E_free
+        u = self._x_hi.ravel() - ref_next - E_free
+        uff = Uff.ravel()
+        lb = -self._u_hi.ravel() - uff
+        ub = self._u_hi.ravel() - uff
+        if self.cfg.terminal_constraint:
+            bf, Ef = self.terminal_halfwidth, E_free[-nx:]
+            lt, ut = l[-nx:].copy(), u[-nx:].copy()
+            l[-nx:] = np.maximum(lt, -bf - Ef)
+            u[-nx:] = np.minimum(ut, bf - Ef)
+        warm_x = np.concatenate([self.last_dU[n:], self.last_dU[-n:]])
+        z = qp.z
+        warm_z = np.concatenate([z[nx:], z[-nx:]])
+        ok, iters = qp.solve(l, u, lb, ub, warm_x, warm_z)
+        status = QP_OK
+        if not ok and self.cfg.terminal_constraint:
+            l[-nx:], u[-nx:] = lt, ut
+            ok, it2 = qp.resolve_bounds(l, u, warm_x, warm_z)
+            iters += it2
+            status = QP_RELAXED
+            self.relaxations += ok
+        if ok:
+            dU = qp.x
+            du0 = dU[:n]
+            self.last_dU = dU.copy()
+            self._plan = self.last_dU.reshape(Np, n)
+            self._plan_E = qp.predicted_errors(dU)
+            self._plan_age = 0
+            info.fallback = False
+        else:
+            du0 = self._fallback(e0)
+            status = QP_FALLBACK
+            self.fallbacks += 1
+            info.fallback = True
+        tau = self._clip(Uff[0] + du0)
+        du_applied = tau - Uff[0]
+        # 7. what the next step's estimator update needs: the nominal one-step prediction
+        #    of e(k+1) (ZOH model without the estimate) and the scaled regressor
+        if self._have_prev or True:
+            A_nom = A if est is None else A - dtheta[:, :nx]
+            B_nom = B if est is None else B - dtheta[:, nx:]
+            self._pred_nom = A_nom @ e0 + B_nom @ du_applied + D_nom0
+            self._phi[:nx] = e0
+            self._phi[nx:] = du_applied
+            self._phi *= self._phi_scale
+        self._have_prev = True
+        info.qp_status = status
+        info.qp_iter = iters
+        info.predicted = None
+        return tau
+
+    def _fallback(self, e0: np.ndarray) -> np.ndarray:
+        """Shifted previous plan plus ``K_f (e - ē)`` (paper Theorem 2's candidate)."""
+        n = self.nv
+        age = self._plan_age + 1
+        self._plan_age = age
+        if age < self.Np:
+            du = self._plan[age] + self.K_f @ (e0 - self._plan_E[age - 1])
+        else:  # plan exhausted: terminal LQR law
+            du = self.K_lqr @ e0
+        self.last_dU = np.concatenate([self.last_dU[n:], self.last_dU[-n:]])
+        return du
+
+    def predicted_states(self) -> np.ndarray:
+        """Predicted states ``x(k+j|k)``, ``j = 1..Np``, of the last solved plan, (Np, nx)."""
+        return self._plan_E + self.horizon.X[1:]
+
+    def settings(self) -> dict:
+        cfg = asdict(self.cfg)
+        cfg["qp"] = asdict(self.cfg.qp or QPSettings())
+        for k, v in cfg.items():
+            if isinstance(v, np.ndarray):
+                cfg[k] = v.tolist()
+        return {**super().settings(), **cfg, "K_f": self.K_f.tolist(),
+                "w_bar": self.w_bar.tolist(), "terminal_alpha": self.terminal_alpha}
+
+
+class APRMPC(RobustAdaptiveMPC):
+    """The paper's APRMPC: adaptive estimator + tube-robust MPC (defaults of
+    :class:`MPCSettings`)."""
+
+    name = "aprmpc"
+
+
+class LinearMPC(RobustAdaptiveMPC):
+    """The paper's MPC baseline: the same linearised model and QP, no adaptation, no tube."""
+
+    name = "mpc"
+
+    def __init__(self, robot, reference, Ts=0.01, settings=None, **overrides):
+        overrides = {"adaptive": False, "tube": False, **overrides}
+        super().__init__(robot, reference, Ts, settings, **overrides)
