@@ -83,7 +83,6 @@ class CondensedQP:
         s.initial_guess = _PROXQP.InitialGuess.WARM_START
         self._initialised = False
         self.x = np.zeros(n)
-        self.z = np.zeros(self.n_in)
         self.G = np.zeros((self.n_in, n))
         self.E_free = np.zeros(self.n_in)
 
@@ -92,9 +91,8 @@ class CondensedQP:
         self.Qstack[-1] = H * self._scale
 
     def reset(self) -> None:
-        """Drop the warm start."""
-        self.x[:] = 0.0
-        self.z[:] = 0.0
+        """Drop the last solution."""
+        self.x = np.zeros(self.n)
 
     def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray) -> None:
         """Form ``G``, ``E_free`` and the objective for ``(A, B)``, the affine terms
@@ -120,9 +118,11 @@ class CondensedQP:
         self.g = QG.T @ self.E_free
 
     def solve(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
-              warm_x: np.ndarray, warm_z: np.ndarray) -> tuple[bool, int]:
+              warm_x: np.ndarray) -> tuple[bool, int]:
         """Solve with state-row bounds ``l, u`` (shape (Np nx,)) and input box ``lb, ub``
-        (shape (Np nu,)), warm-started at ``(warm_x, warm_z)``.
+        (shape (Np nu,)), warm-started at the primal guess ``warm_x`` (a dual guess
+        shifted the same way slowed ProxQP down by orders of magnitude in our tests, so
+        the duals start from ProxQP's default).
 
         Returns ``(ok, iterations)``; ``ok`` means solved with a finite solution.
         """
@@ -137,10 +137,9 @@ class CondensedQP:
         ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
         if ok:
             self.x = res.x
-            self.z = res.z[: self.n_in]
         return ok, int(res.info.iter)
 
-    def resolve_bounds(self, l: np.ndarray, u: np.ndarray, warm_x, warm_z) -> tuple[bool, int]:
+    def resolve_bounds(self, l: np.ndarray, u: np.ndarray, warm_x) -> tuple[bool, int]:
         """Solve again with new state-row bounds only (e.g. the terminal set relaxed)."""
         qp = self.qp
         qp.update(l=l, u=u)
@@ -149,7 +148,6 @@ class CondensedQP:
         ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
         if ok:
             self.x = res.x
-            self.z = res.z[: self.n_in]
         return ok, int(res.info.iter)
 
     def predicted_errors(self, dU: np.ndarray) -> np.ndarray:

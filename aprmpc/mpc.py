@@ -15,8 +15,9 @@ One control step at time ``t`` with measured state ``x``:
 5. **QP** (:class:`~aprmpc.condensed_qp.CondensedQP`): condensed, with the state and
    input constraints tightened along the tube (:mod:`aprmpc.tube`) and a terminal box
    (:mod:`aprmpc.terminal`); warm-started from the shifted previous solution.
-6. **Check**: a failed or infeasible QP is retried without the terminal set; if that fails
-   too, the shifted previous plan plus the ancillary feedback is applied (the candidate
+6. **Check**: the terminal set is enforced when the previous plan's shifted candidate
+   (Theorem 2) ends inside it, otherwise the step is solved without it (status 1, counted);
+   a failed QP is retried without the terminal set; if that fails too, the shifted previous plan plus the ancillary feedback is applied (the candidate
    of the paper's Theorem 2), and the step is counted. Never NaN.
 7. **Apply** ``u = u_ff + δu*(0) + K_f (x - x̄)``; here the nominal initial state is the
    measured one, ``x̄(k|k) = x(k)``, so the ancillary term acts in the tube's
@@ -25,6 +26,7 @@ One control step at time ``t`` with measured state ``x``:
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -222,21 +224,33 @@ class RobustAdaptiveMPC(Controller):
         self._have_prev = False
         self._phi = np.zeros(nx + n)
         self._pred_nom = np.zeros(nx)
-        self._plan = np.zeros((Np, n))  # last applied plan dU, for the fallback
+        self._plan = np.zeros((Np, n))  # last solved plan dU, for the fallback
         self._plan_E = np.zeros((Np, nx))
+        self._warm = np.zeros(Np * n)
+        self._AK_lqr = A + B @ K_lqr
+        self._terminal_next = False
+        self.timings = np.zeros(len(self.PHASES))
         self._plan_age = Np
         self.fallbacks = 0
         self.relaxations = 0
         self.last_dU = np.zeros(Np * n)
 
     # --------------------------------------------------------------- the step
+    #: names of the phases timed in :attr:`timings` [s] at every step
+    PHASES = ("horizon", "estimator", "linearize", "discretize", "qp_update", "qp_solve",
+              "output")
+
     def _step(self, t, x):
         n, nx, Np = self.nv, self.nx, self.Np
         info = self.info
+        clock = time.perf_counter
+        tm = self.timings
+        t0 = clock()
         hz = self.horizon
         hz.update(t)
         Xr, Uff = hz.X, hz.U
         e0 = x - Xr[0]
+        t1 = clock()
         # 2. estimator: the prediction of e(k) made at step k-1
         est = self.estimator
         if self._have_prev:
@@ -247,20 +261,25 @@ class RobustAdaptiveMPC(Controller):
                 info.pred_error = float(np.sqrt(err @ err))
             else:
                 info.pred_error = info.pred_error_nominal
+        t2 = clock()
         # 3. linearise at the reference point and discretise with the affine term
-        q_r, v_r = Xr[0, :n], Xr[0, n:]
-        A_l, B_l = self.robot.linearize(q_r, v_r, Uff[0], check=False)
-        c = np.concatenate([v_r, hz.Acc[0]]) - A_l @ Xr[0] - B_l @ Uff[0]
+        x_r0, u_ff0 = Xr[0], Uff[0]
+        A_l, B_l = self.robot.linearize(x_r0[:n], x_r0[n:], u_ff0, check=False)
+        c = np.concatenate([x_r0[n:], hz.Acc[0]]) - A_l @ x_r0 - B_l @ u_ff0
+        t3 = clock()
         A, B, d0 = self.zoh(A_l, B_l, c)
-        D = Xr[1:] - Xr[:-1] @ A.T - Uff @ B.T - d0  # reference residual per stage
-        D_nom0 = D[0].copy()
+        t4 = clock()
+        D = Xr[1:] - Xr[:-1] @ A.T - Uff @ B.T - d0  # affine term of each stage
+        # one-step nominal prediction of e(k+1) without du (for the next estimator update)
+        pred_free = A @ e0 + D[0]
+        B_nom = B
         # 4. estimated model
         if est is not None:
             dtheta = est.theta * self._phi_scale
             A = A + dtheta[:, :nx]
             B = B + dtheta[:, nx:]
             D += est.bias
-        # 5. QP
+        # 5. QP data
         qp = self.qp
         qp.condense(A, B, D, e0)
         E_free = qp.E_free
@@ -270,50 +289,58 @@ class RobustAdaptiveMPC(Controller):
         uff = Uff.ravel()
         lb = -self._u_hi.ravel() - uff
         ub = self._u_hi.ravel() - uff
-        if self.cfg.terminal_constraint:
+        terminal = self.cfg.terminal_constraint and self._terminal_next
+        if terminal:
             bf, Ef = self.terminal_halfwidth, E_free[-nx:]
             lt, ut = l[-nx:].copy(), u[-nx:].copy()
             l[-nx:] = np.maximum(lt, -bf - Ef)
             u[-nx:] = np.minimum(ut, bf - Ef)
-        warm_x = np.concatenate([self.last_dU[n:], self.last_dU[-n:]])
-        z = qp.z
-        warm_z = np.concatenate([z[nx:], z[-nx:]])
-        ok, iters = qp.solve(l, u, lb, ub, warm_x, warm_z)
-        status = QP_OK
-        if not ok and self.cfg.terminal_constraint:
+        # warm start: the previous plan shifted, ended by the terminal law (Theorem 2)
+        warm = self._warm
+        warm[:-n] = self.last_dU[n:]
+        warm[-n:] = self.K_lqr @ self._plan_E[-1]
+        t5 = clock()
+        ok, iters = qp.solve(l, u, lb, ub, warm)
+        status = QP_OK if terminal or not self.cfg.terminal_constraint else QP_RELAXED
+        if not ok and terminal:
             l[-nx:], u[-nx:] = lt, ut
-            ok, it2 = qp.resolve_bounds(l, u, warm_x, warm_z)
+            ok, it2 = qp.resolve_bounds(l, u, warm)
             iters += it2
             status = QP_RELAXED
-            self.relaxations += ok
+        t6 = clock()
         if ok:
             dU = qp.x
             du0 = dU[:n]
-            self.last_dU = dU.copy()
-            self._plan = self.last_dU.reshape(Np, n)
+            self.last_dU[:] = dU
+            self._plan[:] = dU.reshape(Np, n)
             self._plan_E = qp.predicted_errors(dU)
             self._plan_age = 0
             info.fallback = False
+            # enforce the terminal set next step only if the shifted candidate keeps it
+            self._terminal_next = bool(np.all(
+                np.abs(self._AK_lqr @ self._plan_E[-1]) <= self.terminal_halfwidth))
         else:
             du0 = self._fallback(e0)
             status = QP_FALLBACK
             self.fallbacks += 1
             info.fallback = True
-        tau = self._clip(Uff[0] + du0)
-        du_applied = tau - Uff[0]
-        # 7. what the next step's estimator update needs: the nominal one-step prediction
+            self._terminal_next = False
+        self.relaxations += status == QP_RELAXED
+        tau = self._clip(u_ff0 + du0)
+        du_applied = tau - u_ff0
+        # 7. for the next step's estimator update: the nominal one-step prediction
         #    of e(k+1) (ZOH model without the estimate) and the scaled regressor
-        if self._have_prev or True:
-            A_nom = A if est is None else A - dtheta[:, :nx]
-            B_nom = B if est is None else B - dtheta[:, nx:]
-            self._pred_nom = A_nom @ e0 + B_nom @ du_applied + D_nom0
-            self._phi[:nx] = e0
-            self._phi[nx:] = du_applied
-            self._phi *= self._phi_scale
+        self._pred_nom = pred_free + B_nom @ du_applied
+        phi = self._phi
+        phi[:nx] = e0
+        phi[nx:] = du_applied
+        phi *= self._phi_scale
         self._have_prev = True
         info.qp_status = status
         info.qp_iter = iters
-        info.predicted = None
+        t7 = clock()
+        tm[0], tm[1], tm[2], tm[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
+        tm[4], tm[5], tm[6] = t5 - t4, t6 - t5, t7 - t6
         return tau
 
     def _fallback(self, e0: np.ndarray) -> np.ndarray:
@@ -325,7 +352,8 @@ class RobustAdaptiveMPC(Controller):
             du = self._plan[age] + self.K_f @ (e0 - self._plan_E[age - 1])
         else:  # plan exhausted: terminal LQR law
             du = self.K_lqr @ e0
-        self.last_dU = np.concatenate([self.last_dU[n:], self.last_dU[-n:]])
+        self.last_dU[:-n] = self.last_dU[n:]
+        self.last_dU[-n:] = self.K_lqr @ self._plan_E[-1]
         return du
 
     def predicted_states(self) -> np.ndarray:

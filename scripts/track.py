@@ -21,8 +21,8 @@ import numpy as np
 # allow running from a source checkout without installing
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import aprmpc  # noqa: E402
-from aprmpc.record import _atomic_write  # noqa: E402
+import aprmpc
+from aprmpc.record import _atomic_write
 
 
 def build_parser() -> argparse.ArgumentParser:
