@@ -72,10 +72,14 @@ class CondensedQP:
         self.Rbar = np.kron(np.eye(Np), R * self._scale)
         # block-Toeplitz gather index: block (i, j) is power i - j, or the zero block Np
         i, j = np.meshgrid(np.arange(Np), np.arange(Np), indexing="ij")
-        self._tidx = np.where(i >= j, i - j, Np)
+        tidx = np.where(i >= j, i - j, Np)
+        # flat gather index of Psi (Np nx, Np nx) into the stacked powers (Np + 1, nx, nx)
+        a, b = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+        flat = tidx[:, None, :, None] * nx * nx + a[None, :, None, :] * nx + b[None, :, None, :]
+        self._psi_idx = flat.reshape(Np * nx, Np * nx)
+        self._psi = np.zeros((Np * nx, Np * nx))
         self._pow = np.zeros((Np + 1, nx, nx))  # A^0..A^{Np-1}, and a zero block at Np
-        self._GB = np.zeros((Np + 1, nx, nu))
-        self._eye = np.eye(nx)
+        self._pow[0] = np.eye(nx)
         self.qp = _PROXQP.dense.QP(n, 0, self.n_in, box_constraints=True)
         s = self.qp.settings
         s.eps_abs, s.eps_rel = self.settings.eps_abs, self.settings.eps_rel
@@ -96,25 +100,26 @@ class CondensedQP:
 
     def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray) -> None:
         """Form ``G``, ``E_free`` and the objective for ``(A, B)``, the affine terms
-        ``D`` (shape (Np, nx)) and the initial error ``e0``."""
+        ``D`` (shape (Np, nx), modified in place) and the initial error ``e0``."""
         nx, nu, Np = self.nx, self.nu, self.Np
         P = self._pow
-        P[0] = self._eye
         P[1] = A
         k = 2
-        while k < Np:  # doubling: P[k : 2k] = P[0 : k] @ A^k
+        while k < Np:  # doubling: P[k : k + m] = P[0 : m] @ A^k
             m = min(k, Np - k)
             np.matmul(P[:m], P[k - 1] @ A, out=P[k : k + m])
             k += m
-        np.matmul(P[:Np], B, out=self._GB[:Np])
-        G = self._GB[self._tidx].transpose(0, 2, 1, 3).reshape(Np * nx, Np * nu)
-        Psi = P[self._tidx].transpose(0, 2, 1, 3).reshape(Np * nx, Np * nx)
-        # free response: e_j = A^j e0 + sum_{i<j} A^{j-1-i} D_i
-        Ae0 = (P[:Np] @ (A @ e0)).ravel()  # A^{j+1} e0 for j = 0..Np-1
-        self.E_free = Ae0 + Psi @ D.ravel()
+        # Psi: block (i, j) = A^(i-j) for i >= j, else 0
+        Psi = self._psi
+        np.take(P.reshape(-1), self._psi_idx, out=Psi)
+        # G = Psi blkdiag(B); E_free = Psi vec(D) with e0 folded into the first stage
+        G = (Psi.reshape(Np * nx * Np, nx) @ B).reshape(Np * nx, Np * nu)
+        D[0] += A @ e0
+        self.E_free = Psi @ D.ravel()
         self.G = G
         QG = np.matmul(self.Qstack, G.reshape(Np, nx, Np * nu)).reshape(Np * nx, Np * nu)
-        self.H = G.T @ QG + self.Rbar
+        self.H = G.T @ QG
+        self.H += self.Rbar
         self.g = QG.T @ self.E_free
 
     def solve(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
@@ -153,3 +158,8 @@ class CondensedQP:
     def predicted_errors(self, dU: np.ndarray) -> np.ndarray:
         """``E = G δU + E_free`` as shape (Np, nx)."""
         return (self.G @ dU + self.E_free).reshape(self.Np, self.nx)
+
+    def terminal_error(self, dU: np.ndarray) -> np.ndarray:
+        """The last predicted error ``e(k+Np|k)``, shape (nx,)."""
+        nx = self.nx
+        return self.G[-nx:] @ dU + self.E_free[-nx:]

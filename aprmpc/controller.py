@@ -78,6 +78,7 @@ class Controller(ABC):
         self.Ts = float(Ts)
         self.nq, self.nv, self.nx = robot.nq, robot.nv, robot.nx
         self.tau_max = robot.tau_max.copy()
+        self._tau_min = -self.tau_max
         self.info = StepInfo()
 
     def reset(self, t0: float = 0.0) -> None:
@@ -108,4 +109,6 @@ class Controller(ABC):
         return {"name": self.name, "Ts": self.Ts}
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:
-        return np.clip(tau, -self.tau_max, self.tau_max)
+        """Clip to ``±tau_max`` (two ufunc calls: cheaper than ``np.clip`` on small arrays)."""
+        out = np.minimum(tau, self.tau_max)
+        return np.maximum(out, self._tau_min, out=out)

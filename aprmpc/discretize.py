@@ -99,7 +99,8 @@ class ZOHDiscretizer:
         F[:, nx : nx + nu] = B_l
         F[:, -1] = 0.0 if c is None else c
         h = self.Ts
-        norm = float(np.abs(A_l).sum(axis=0).max()) * h
+        # ||A_l h||_1 <= sqrt(nx) ||A_l h||_F: one cheap call instead of three reductions
+        norm = float(np.sqrt(nx * np.vdot(A_l, A_l))) * h
         s = 0
         if norm > 1.0:
             s = int(np.ceil(np.log2(norm)))

@@ -61,6 +61,10 @@ class GradientEstimator:
         ny = self.theta0.shape[0]
         self.bias_bound = (np.full(ny, np.inf) if bias_bound is None
                            else as_vector(bias_bound, ny, "bias_bound"))
+        if np.any(self.bias_bound < 0):
+            raise ValueError("bias_bound must be >= 0")
+        self._bias_lo = -self.bias_bound
+        self._centred = bool(np.any(self.theta0))
         self.reset()
 
     def reset(self) -> None:
@@ -85,18 +89,23 @@ class GradientEstimator:
 
         Returns the a-priori prediction error ``e(k+1) = y - Θ̂(k) φ - d̂(k)``.
         """
-        err = y - self.theta @ phi - self.bias
+        err = y - self.theta @ phi
+        err -= self.bias
         pp = float(phi @ phi)
         gain = self.lam / (1.0 + pp) if self.normalize else self.lam
         self.last_gain = gain
         self.theta += np.multiply.outer(gain * err, phi)
         if self.theta_radius < np.inf:
-            dev = self.theta - self.theta0
+            dev = self.theta - self.theta0 if self._centred else self.theta
             norm = float(np.sqrt(np.vdot(dev, dev)))
             if norm > self.theta_radius:
-                self.theta = self.theta0 + dev * (self.theta_radius / norm)
+                dev *= self.theta_radius / norm
+                if self._centred:
+                    np.add(self.theta0, dev, out=self.theta)
                 self.projections += 1
         if self.bias_gain:
-            self.bias += self.bias_gain * err
-            np.clip(self.bias, -self.bias_bound, self.bias_bound, out=self.bias)
+            b = self.bias
+            b += self.bias_gain * err
+            np.minimum(b, self.bias_bound, out=b)
+            np.maximum(b, self._bias_lo, out=b)
         return err

@@ -183,7 +183,7 @@ class RobustAdaptiveMPC(Controller):
         start ``t0`` (linearised there)."""
         super().reset(t0)
         s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
-        self.horizon.reset()
+        self.horizon.reset(t0)
         self.horizon.update(t0)
         Xr, Uff = self.horizon.X, self.horizon.U
         A_l, B_l = self.robot.linearize(Xr[0, :n], Xr[0, n:], Uff[0], check=False)
@@ -224,8 +224,10 @@ class RobustAdaptiveMPC(Controller):
         self._have_prev = False
         self._phi = np.zeros(nx + n)
         self._pred_nom = np.zeros(nx)
-        self._plan = np.zeros((Np, n))  # last solved plan dU, for the fallback
+        self.last_plan = np.zeros((Np, n))  # last solved plan dU, for the fallback
         self._plan_E = np.zeros((Np, nx))
+        self._plan_end = np.zeros(nx)
+        self._plan_qp = None
         self._warm = np.zeros(Np * n)
         self._AK_lqr = A + B @ K_lqr
         self._terminal_next = False
@@ -298,7 +300,7 @@ class RobustAdaptiveMPC(Controller):
         # warm start: the previous plan shifted, ended by the terminal law (Theorem 2)
         warm = self._warm
         warm[:-n] = self.last_dU[n:]
-        warm[-n:] = self.K_lqr @ self._plan_E[-1]
+        warm[-n:] = self.K_lqr @ self._plan_end
         t5 = clock()
         ok, iters = qp.solve(l, u, lb, ub, warm)
         status = QP_OK if terminal or not self.cfg.terminal_constraint else QP_RELAXED
@@ -312,13 +314,16 @@ class RobustAdaptiveMPC(Controller):
             dU = qp.x
             du0 = dU[:n]
             self.last_dU[:] = dU
-            self._plan[:] = dU.reshape(Np, n)
-            self._plan_E = qp.predicted_errors(dU)
+            self.last_plan[:] = dU.reshape(Np, n)
+            self._plan_qp = (qp.G, qp.E_free)  # the plan's prediction, evaluated lazily
+            self._plan_E = None
             self._plan_age = 0
             info.fallback = False
+            e_end = qp.terminal_error(dU)
+            self._plan_end = e_end
             # enforce the terminal set next step only if the shifted candidate keeps it
-            self._terminal_next = bool(np.all(
-                np.abs(self._AK_lqr @ self._plan_E[-1]) <= self.terminal_halfwidth))
+            self._terminal_next = bool(
+                (np.abs(self._AK_lqr @ e_end) <= self.terminal_halfwidth).all())
         else:
             du0 = self._fallback(e0)
             status = QP_FALLBACK
@@ -348,17 +353,27 @@ class RobustAdaptiveMPC(Controller):
         n = self.nv
         age = self._plan_age + 1
         self._plan_age = age
+        E = self.plan_errors()
         if age < self.Np:
-            du = self._plan[age] + self.K_f @ (e0 - self._plan_E[age - 1])
+            du = self.last_plan[age] + self.K_f @ (e0 - E[age - 1])
         else:  # plan exhausted: terminal LQR law
             du = self.K_lqr @ e0
         self.last_dU[:-n] = self.last_dU[n:]
-        self.last_dU[-n:] = self.K_lqr @ self._plan_E[-1]
+        self.last_dU[-n:] = self.K_lqr @ self._plan_end
         return du
 
+    def plan_errors(self) -> np.ndarray:
+        """Predicted errors ``e(j|k_s) = x(j|k_s) − x_r(j)``, ``j = 1..Np``, of the last
+        solved plan (made at step ``k_s``), shape (Np, nx)."""
+        if self._plan_E is None:
+            G, E_free = self._plan_qp
+            self._plan_E = (G @ self.last_plan.ravel() + E_free).reshape(self.Np, self.nx)
+        return self._plan_E
+
     def predicted_states(self) -> np.ndarray:
-        """Predicted states ``x(k+j|k)``, ``j = 1..Np``, of the last solved plan, (Np, nx)."""
-        return self._plan_E + self.horizon.X[1:]
+        """Predicted states ``x(k+j|k)``, ``j = 1..Np``, of the plan solved at the last
+        step (valid when that step did not fall back), shape (Np, nx)."""
+        return self.plan_errors() + self.horizon.X[1:]
 
     def settings(self) -> dict:
         cfg = asdict(self.cfg)
