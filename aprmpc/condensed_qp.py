@@ -37,12 +37,19 @@ class QPSettings:
         Absolute primal/dual residual tolerance (on the objective-scaled problem).
     max_iter : int
         Iteration limit; reaching it counts as a failure.
+    screening : bool
+        Solve without the state rows of stages 1..Np-1 first and keep that solution when
+        it satisfies them (exact; see :meth:`CondensedQP.solve`).
+    row_tol : float
+        Violation of a state row [rad or rad/s] still accepted from the screened QP.
     """
 
     eps_abs: float = 1e-6
     eps_rel: float = 0.0
     max_iter: int = 500
     verbose: bool = False
+    screening: bool = True
+    row_tol: float = 1e-6
 
 
 class CondensedQP:
@@ -81,11 +88,16 @@ class CondensedQP:
         self._pow = np.zeros((Np + 1, nx, nx))  # A^0..A^{Np-1}, and a zero block at Np
         self._pow[0] = np.eye(nx)
         self.qp = _PROXQP.dense.QP(n, 0, self.n_in, box_constraints=True)
-        s = self.qp.settings
-        s.eps_abs, s.eps_rel = self.settings.eps_abs, self.settings.eps_rel
-        s.max_iter, s.verbose = self.settings.max_iter, self.settings.verbose
-        s.initial_guess = _PROXQP.InitialGuess.WARM_START
-        self._initialised = False
+        self.qp_reduced = _PROXQP.dense.QP(n, 0, nx, box_constraints=True)
+        for qp in (self.qp, self.qp_reduced):
+            s = qp.settings
+            s.eps_abs, s.eps_rel = self.settings.eps_abs, self.settings.eps_rel
+            s.max_iter, s.verbose = self.settings.max_iter, self.settings.verbose
+            s.initial_guess = _PROXQP.InitialGuess.WARM_START
+        self.screening = self.settings.screening
+        self.row_tol = self.settings.row_tol
+        self.used_full = False
+        self._initialised = [False, False]
         self.x = np.zeros(n)
         self.G = np.zeros((self.n_in, n))
         self.E_free = np.zeros(self.n_in)
@@ -125,29 +137,41 @@ class CondensedQP:
     def solve(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
               warm_x: np.ndarray) -> tuple[bool, int]:
         """Solve with state-row bounds ``l, u`` (shape (Np nx,)) and input box ``lb, ub``
-        (shape (Np nu,)), warm-started at the primal guess ``warm_x`` (a dual guess
-        shifted the same way slowed ProxQP down by orders of magnitude in our tests, so
-        the duals start from ProxQP's default).
+        (shape (Np nu,)), warm-started at the primal guess ``warm_x``.
+
+        Constraint screening: the QP is first solved with only the last stage's rows
+        (terminal set and final state bounds) and the input box, which is several times
+        cheaper; if that solution satisfies every state row (within ``row_tol``) it is
+        also the solution of the full QP, since a relaxation's optimum that is feasible
+        for the original problem is optimal for it. Otherwise the full QP is solved. A
+        dual guess shifted like the primal one slowed ProxQP down by orders of magnitude
+        in our tests, so the duals start from ProxQP's default.
 
         Returns ``(ok, iterations)``; ``ok`` means solved with a finite solution.
+        :attr:`used_full` tells which QP gave the solution.
         """
-        qp = self.qp
-        if not self._initialised:
-            qp.init(self.H, self.g, None, None, self.G, l, u, lb, ub)
-            self._initialised = True
-        else:
-            qp.update(H=self.H, g=self.g, C=self.G, l=l, u=u, l_box=lb, u_box=ub)
-        qp.solve(warm_x, None, None)
-        res = qp.results
-        ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
-        if ok:
-            self.x = res.x
-        return ok, int(res.info.iter)
+        nx = self.nx
+        iters = 0
+        if self.screening:
+            ok, it = self._run(self.qp_reduced, 0, self.G[-nx:], l[-nx:], u[-nx:], lb, ub,
+                               warm_x)
+            iters += it
+            if ok:
+                rows = self.G @ self.x
+                tol = self.row_tol
+                if bool(((rows >= l - tol) & (rows <= u + tol)).all()):
+                    self.used_full = False
+                    return True, iters
+        ok, it = self._run(self.qp, 1, self.G, l, u, lb, ub, warm_x)
+        self.used_full = True
+        return ok, iters + it
 
-    def resolve_bounds(self, l: np.ndarray, u: np.ndarray, warm_x) -> tuple[bool, int]:
-        """Solve again with new state-row bounds only (e.g. the terminal set relaxed)."""
-        qp = self.qp
-        qp.update(l=l, u=u)
+    def _run(self, qp, which: int, C, l, u, lb, ub, warm_x) -> tuple[bool, int]:
+        if not self._initialised[which]:
+            qp.init(self.H, self.g, None, None, C, l, u, lb, ub)
+            self._initialised[which] = True
+        else:
+            qp.update(H=self.H, g=self.g, C=C, l=l, u=u, l_box=lb, u_box=ub)
         qp.solve(warm_x, None, None)
         res = qp.results
         ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())

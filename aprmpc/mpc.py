@@ -306,7 +306,7 @@ class RobustAdaptiveMPC(Controller):
         status = QP_OK if terminal or not self.cfg.terminal_constraint else QP_RELAXED
         if not ok and terminal:
             l[-nx:], u[-nx:] = lt, ut
-            ok, it2 = qp.resolve_bounds(l, u, warm)
+            ok, it2 = qp.solve(l, u, lb, ub, warm)
             iters += it2
             status = QP_RELAXED
         t6 = clock()

@@ -1,0 +1,423 @@
+"""The paper's experiments (Jiang, Wu, Sui, Processes 2025, §5) as data, and every choice
+the paper leaves open, written down once.
+
+``scripts/reproduce_paper.py`` runs what this module defines and ``tests/test_reproduce.py``
+checks it; nothing else should hard-code a setting of the reproduction. Three kinds of value
+live here:
+
+* **Given by the paper** (:data:`GIVEN`): the arm of Table 1, the reference of §5.1,
+  ``Ts = 0.01 s``, ``Np = 10``, the λ values of §5.2, ``λ = 0.01`` for §5.3-5.4 and the PID
+  gains 107/50/10.
+* **Chosen here** (:data:`CHOSEN`): everything else — Q, R, constraint sets, the tube's
+  disturbance set, the ancillary gain, the estimator's scaling, the disturbance and model
+  mismatch of §5.4, the start state, the run length, the tail window, the seed, the extra
+  baselines' gains. :func:`settings` returns both, JSON-ready, with the reason for each
+  choice.
+* **The paper's reported numbers** (:data:`PAPER_RESULTS`), to print beside ours.
+
+:class:`RunSpec` describes one closed-loop run and :func:`simulate` executes it (a
+module-level function so a process pool can pickle it by name).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "CHOSEN",
+    "CONTROLLER_LABELS",
+    "FIGURE_CONTROLLERS",
+    "GIVEN",
+    "GRID",
+    "GRID_CONTROLLERS",
+    "LAMBDAS",
+    "PAPER_RESULTS",
+    "QUICK",
+    "TABLE3_CONTROLLERS",
+    "TABLE3_EXTENDED_CONTROLLERS",
+    "RunSpec",
+    "controller_options",
+    "fair_pid_bandwidth_bound",
+    "grid_specs",
+    "main_specs",
+    "scenario_kwargs",
+    "settings",
+    "simulate",
+]
+
+# --------------------------------------------------------------------------- given
+ROBOT = "three_link"        #: Table 1's arm (robots/three_link_arm.urdf)
+TS = 0.01                   #: sampling time [s] (§5.1)
+NP = 10                     #: prediction horizon (§5.3)
+LAMBDAS = (0.5, 0.1, 0.01)  #: the λ sweep of §5.2 / Table 2
+LAMBDA = 0.01               #: λ of §5.3-5.4
+PID_GAINS = {"kp": 107.0, "ki": 50.0, "kd": 10.0}  #: the paper's PID (§5.3)
+
+GIVEN = {
+    "robot": ROBOT + " (Table 1: masses 5, 8, 10 kg; lengths 1.5, 1.75, 1.0 m; g = 9.8)",
+    "reference": "q_r(t) = [0.5 sin 1.5t, 0.3 sin 1.2t, 0.4 sin 1.6t] rad "
+                 "(aprmpc.PaperReference(), §5.1)",
+    "Ts_s": TS,
+    "Np": NP,
+    "lambda_sweep": list(LAMBDAS),
+    "lambda": LAMBDA,
+    "pid_gains": dict(PID_GAINS),
+    "mpc_baseline": "the same settings as APRMPC (§5.3), without adaptation and without tube",
+    "rmse": "sqrt(1/(nT) sum_i sum_t (q_i - q_r,i)^2) over joints and samples "
+            "(the paper's text says y is the angular velocity; we use the joint angle, "
+            "as its tables are in rad)",
+    "iafv": "sum_i sum_{t>=2} |u_i(t) - u_i(t-1)| [N m], commanded torques",
+}
+
+# --------------------------------------------------------------------------- chosen
+DURATION = 10.0       #: run length [s] of Tables 2-3 and Figures 4-10 (not given)
+TAIL_FRACTION = 0.5   #: the "tail" metrics use t >= TAIL_FRACTION * duration
+SEED = 0              #: seed of the disturbed scenario's random torque
+START = "rest"        #: x0 = [q_r(0); 0]: at rest on the reference's start position
+
+#: Every field of :class:`aprmpc.mpc.MPCSettings` the reproduction uses, spelled out so a
+#: change of the library's defaults does not silently change the reproduction.
+MPC_OPTIONS = {
+    "Np": NP,
+    "q_weight": 1e4,        # Q on position errors [1/rad^2]
+    "v_weight": 1e2,        # Q on velocity errors [s^2/rad^2]
+    "r_weight": 1e-4,       # R on du = u - u_ff [1/(N m)^2]
+    "lam": LAMBDA,
+    "bias_gain": 0.5,
+    "theta_radius": 0.5,
+    "bias_bound": 0.5,
+    "x_scale_q": 0.01,
+    "x_scale_v": 0.1,
+    "u_scale": 0.1,
+    "w_bound": 0.02,        # tube's W: 2 % of each torque limit (10 N m on this arm)
+    "w_relative": True,
+    "feedback": "velocity",  # the paper's K_f = [0 | diag(k1, k2, k3)]
+    "kf_bandwidth": 20.0,   # k_i = -J_i * 20 rad/s
+    "terminal_constraint": True,
+    "terminal_input_share": 0.5,
+    "v_limit_share": 1.0,
+    "q_limit_margin": 0.0,
+}
+#: ProxQP settings of the MPC's QP (aprmpc.condensed_qp.QPSettings fields).
+QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "verbose": False}
+
+FAIR_PID_BANDWIDTH = 8.0  #: [rad/s], see fair_pid_bandwidth_bound()
+CTC_GAINS = {"kp": 400.0, "kd": 40.0}  #: computed torque, critically damped at 20 rad/s
+
+#: §5.4's "unknown disturbance" (not given): the "disturbed" scenario of aprmpc.scenarios
+#: (last link's mass and inertia x mass_factor in the plant only; w(t) = [5 sin 2t,
+#: 10 sin(3t+1), 5 sin(4t+2)] N m plus uniform noise in ±2 N m per joint and sample, both
+#: x disturbance_scale; viscous 2 N m s/rad and Coulomb 3 N m friction).
+DISTURBED = {"name": "disturbed", "mass_factor": 1.2, "disturbance_scale": 1.0}
+NOMINAL = {"name": "nominal"}
+
+#: Sensitivity grid around Table 3: scenario "disturbed" with these factors.
+GRID = {
+    "disturbance_scale": (0.0, 0.5, 1.0, 2.0, 4.0),
+    "mass_factor": (1.0, 1.2, 1.5, 2.0),
+    "duration": 6.0,  # shorter than the tables' runs to keep the script under 3 minutes
+}
+#: --quick: what the test runs (short runs, 2 x 2 grid).
+QUICK = {
+    "duration": 2.0,
+    "grid": {"disturbance_scale": (0.0, 2.0), "mass_factor": (1.0, 2.0), "duration": 2.0},
+}
+#: Verdict threshold for "the controller tracks": max |error| over the tail below this [rad].
+TRACKS_MAX_ERROR = 0.05
+
+CHOSEN = {
+    "duration_s": DURATION,
+    "tail": f"t >= {TAIL_FRACTION:g} x duration (the second half of each run)",
+    "start_state": "at rest at the reference's start: q(0) = q_r(0), v(0) = 0 "
+                   "(q̇_r(0) = [0.75, 0.36, 0.64] rad/s, so every controller starts with a "
+                   "velocity error and a transient)",
+    "seed": SEED,
+    "mpc": dict(MPC_OPTIONS),
+    "qp": dict(QP_OPTIONS),
+    "constraint_sets": "X: URDF joint limits and |v| <= v_max (3 rad/s); U: |tau| <= 500 N m "
+                       "(URDF effort limits); tightened by the tube for APRMPC",
+    "fair_pid_bandwidth_rad_s": FAIR_PID_BANDWIDTH,
+    "ctc_gains": dict(CTC_GAINS),
+    "nominal_scenario": dict(NOMINAL),
+    "disturbed_scenario": dict(DISTURBED),
+    "plant": "Pinocchio ABA, RK4 with 1 ms substeps, torque held over each sample (ZOH), "
+             "saturated at the effort limits",
+    "grid": {k: list(v) if isinstance(v, tuple) else v for k, v in GRID.items()},
+    "quick": {"duration": QUICK["duration"],
+              "grid": {k: list(v) if isinstance(v, tuple) else v
+                       for k, v in QUICK["grid"].items()}},
+    "tracks_max_error_rad": TRACKS_MAX_ERROR,
+}
+
+WHY = {
+    "mpc": "one cost for APRMPC and MPC, the weights the peer libraries of PAPER_NOTES.md "
+           "shared (1e4 |q - q_r|^2 + 1e2 |v - v_r|^2 + 1e-4 |u - u_ff|^2); the other "
+           "fields are aprmpc's defaults, written out",
+    "duration_s": "the paper does not state it; 10 s covers about 2.5 periods of the "
+                  "slowest reference component (1.2 rad/s)",
+    "tail": "the transient from the start at rest dominates a whole-run RMSE; the tail "
+            "shows the steady tracking the paper's numbers seem to describe",
+    "disturbed_scenario": "the paper gives neither the disturbance nor the uncertainty of "
+                          "§5.4; this is the task of PAPER_NOTES.md plus friction",
+    "fair_pid_bandwidth_rad_s": "aprmpc.FairPID's default 15 rad/s makes the discrete "
+                                "derivative loop of joint 3 chatter at the Nyquist frequency "
+                                "(Kd Ts / J_eff = 1.7, J_eff = 1/(M^-1)_33); 8 rad/s keeps "
+                                "Kd Ts / J_eff <= 1 on every joint (fair_pid_bandwidth_bound)",
+    "ctc_gains": "aprmpc.ComputedTorque's defaults",
+    "grid": "4 controllers x 20 cells; shorter runs than the tables (tail = second half)",
+}
+
+# --------------------------------------------------------------------------- paper's numbers
+PAPER_RESULTS = {
+    # Table 2: RMSE per joint [rad], no disturbance, by λ
+    "table2": {
+        0.5: (8.74e-4, 7.89e-4, 9.12e-4),
+        0.1: (5.82e-4, 4.93e-4, 6.01e-4),
+        0.01: (3.15e-4, 2.87e-4, 3.42e-4),
+    },
+    # Table 3: with disturbance
+    "table3": {
+        "aprmpc": {"rmse": 5.62e-7, "iafv": 6.08e3},
+        "mpc": {"rmse": 3.04e-4, "iafv": 2.58e6},
+        "pid": {"rmse": 2.51e-2, "iafv": 1.26e8},
+    },
+    # §5.3 text: joint-3 tracking error range without disturbance [rad]; the extracted text
+    # lost the signs, so the two magnitudes are kept and compared as max |e_3|
+    "sec53_joint3": {
+        "aprmpc": (6.09e-5, 4.08e-6),
+        "mpc": (1.14e-6, 1.04e-3),
+        "pid": (1.27e-2, 1.27e-2),
+    },
+}
+
+CONTROLLER_LABELS = {"aprmpc": "APRMPC", "mpc": "MPC", "pid": "PID (paper)",
+                     "pid-fair": "PID (fair)", "ctc": "CTC"}
+FIGURE_CONTROLLERS = ("aprmpc", "mpc", "pid")            #: the paper's Figures 5-10
+TABLE3_CONTROLLERS = ("aprmpc", "mpc", "pid")            #: the paper's Table 3
+TABLE3_EXTENDED_CONTROLLERS = ("aprmpc", "mpc", "pid", "pid-fair", "ctc")
+GRID_CONTROLLERS = ("aprmpc", "mpc", "ctc", "pid-fair")
+
+
+def controller_options(name: str, lam: float | None = None) -> dict:
+    """Keyword options of :func:`aprmpc.make_controller` for controller ``name``."""
+    if name in ("aprmpc", "mpc"):
+        from .condensed_qp import QPSettings
+
+        opts = dict(MPC_OPTIONS)
+        if lam is not None:
+            opts["lam"] = float(lam)
+        opts["qp"] = QPSettings(**QP_OPTIONS)
+        return opts
+    if lam is not None:
+        raise ValueError(f"lam applies to aprmpc and mpc, not {name}")
+    if name == "pid":
+        return dict(PID_GAINS)
+    if name == "pid-fair":
+        return {"bandwidth": FAIR_PID_BANDWIDTH}
+    if name == "ctc":
+        return dict(CTC_GAINS)
+    raise ValueError(f"unknown controller {name!r}")
+
+
+def scenario_kwargs(scenario: dict) -> tuple[str, dict]:
+    """``(name, keyword options)`` of :func:`aprmpc.make_scenario` for a scenario dict."""
+    kw = {k: v for k, v in scenario.items() if k != "name"}
+    return scenario["name"], kw
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    controller : str
+        Factory name.
+    scenario : tuple
+        ``(name, ((key, value), ...))`` for :func:`aprmpc.make_scenario` (hashable).
+    duration : float
+        [s].
+    lam : float or None
+        λ override for APRMPC (None: :data:`LAMBDA`).
+    seed : int
+    keep : bool
+        Return the time series (for figures) or only the metrics (grid).
+    """
+
+    controller: str
+    scenario: tuple
+    duration: float
+    lam: float | None = None
+    seed: int = SEED
+    keep: bool = True
+    tags: tuple = field(default=(), compare=False, hash=False)
+
+    @property
+    def key(self) -> str:
+        """A unique, readable name of the run."""
+        name, kw = self.scenario
+        parts = [self.controller, name]
+        parts += [f"{k}{v:g}" for k, v in kw]
+        if self.lam is not None:
+            parts.append(f"lam{self.lam:g}")
+        parts.append(f"T{self.duration:g}")
+        if self.seed != SEED:
+            parts.append(f"seed{self.seed}")
+        return "_".join(parts)
+
+    def scenario_dict(self) -> dict:
+        name, kw = self.scenario
+        return {"name": name, **dict(kw)}
+
+
+def _scen(d: dict) -> tuple:
+    name, kw = scenario_kwargs(d)
+    return (name, tuple(sorted((k, float(v)) for k, v in kw.items())))
+
+
+def main_specs(duration: float = DURATION, seed: int = SEED) -> dict[str, list[RunSpec]]:
+    """The runs of Tables 2-3 and Figures 4-10, by experiment (runs may repeat across
+    experiments; run each distinct :attr:`RunSpec.key` once)."""
+    nom, dist = _scen(NOMINAL), _scen(DISTURBED)
+
+    def lam_of(lam):
+        return None if lam == LAMBDA else lam
+
+    return {
+        "table2": [RunSpec("aprmpc", nom, duration, lam_of(lam), seed) for lam in LAMBDAS],
+        "table2_disturbed": [RunSpec("aprmpc", dist, duration, lam_of(lam), seed)
+                             for lam in LAMBDAS],
+        "nominal": [RunSpec(c, nom, duration, None, seed) for c in TABLE3_EXTENDED_CONTROLLERS],
+        "disturbed": [RunSpec(c, dist, duration, None, seed)
+                      for c in TABLE3_EXTENDED_CONTROLLERS],
+    }
+
+
+def grid_specs(grid: dict | None = None, seed: int = SEED) -> list[RunSpec]:
+    """The sensitivity grid's runs (metrics only)."""
+    g = GRID if grid is None else grid
+    out = []
+    for mf in g["mass_factor"]:
+        for ds in g["disturbance_scale"]:
+            scen = _scen({"name": "disturbed", "mass_factor": mf, "disturbance_scale": ds})
+            out += [RunSpec(c, scen, float(g["duration"]), None, seed, keep=False)
+                    for c in GRID_CONTROLLERS]
+    return out
+
+
+def fair_pid_bandwidth_bound(robot, reference, Ts: float = TS) -> float:
+    """Largest bandwidth ω [rad/s] of :class:`aprmpc.FairPID` with ``Kd Ts / J_eff,i <= 1``
+    on every joint at ``q_r(0)``.
+
+    FairPID sets ``Kd_i = 3 J_i ω`` with ``J_i = M_ii``; the joint's effective inertia
+    with the others free is ``J_eff,i = 1 / (M⁻¹)_ii`` (smaller when links couple), and a
+    sampled derivative loop with ``Kd Ts / J_eff`` near 2 oscillates at the Nyquist
+    frequency.
+    """
+    q0 = reference(0.0)[0]
+    M = robot.mass_matrix(q0)
+    J = np.diag(M)
+    J_eff = 1.0 / np.diag(np.linalg.inv(M))
+    return float(np.min(J_eff / (3.0 * J * Ts)))
+
+
+def settings(robot=None, reference=None) -> dict:
+    """All settings, given and chosen, with reasons; JSON-ready."""
+    out = {"given": GIVEN, "chosen": CHOSEN, "why": WHY, "paper_results": {
+        "table2": {f"{k:g}": list(v) for k, v in PAPER_RESULTS["table2"].items()},
+        "table3": PAPER_RESULTS["table3"],
+        "sec53_joint3": {k: list(v) for k, v in PAPER_RESULTS["sec53_joint3"].items()},
+    }}
+    if robot is not None and reference is not None:
+        out["derived"] = {"fair_pid_bandwidth_bound_rad_s":
+                          fair_pid_bandwidth_bound(robot, reference, TS)}
+    return out
+
+
+# --------------------------------------------------------------------------- execution
+_ROBOT = None
+
+
+def _robot():
+    global _ROBOT
+    if _ROBOT is None:
+        from .robot import load_robot
+
+        _ROBOT = load_robot(ROBOT)
+    return _ROBOT
+
+
+def simulate(spec: RunSpec) -> dict:
+    """Run ``spec`` and return a picklable result.
+
+    Returns
+    -------
+    dict
+        ``key``, ``metrics`` (of :func:`aprmpc.runner.record_metrics`, tail from
+        :data:`TAIL_FRACTION`), ``status``, ``wall_s``, ``controller_settings``,
+        ``scenario`` (its meta) and, with ``spec.keep``, ``record`` (the
+        :class:`~aprmpc.record.RunRecord`).
+    """
+    import time
+
+    from .factory import make_controller
+    from .plant import Plant
+    from .reference import PaperReference
+    from .runner import record_metrics, run
+    from .scenarios import make_scenario
+
+    robot = _robot()
+    reference = PaperReference()
+    name, kw = spec.scenario
+    scen = make_scenario(name, robot, seed=spec.seed, **dict(kw))
+    ctrl = make_controller(spec.controller, robot, reference, TS,
+                           **controller_options(spec.controller, spec.lam))
+    plant = Plant(robot, scen.config)
+    q0 = reference(0.0)[0]
+    x0 = np.concatenate([q0, np.zeros(robot.nv)])
+    wall = time.perf_counter()
+    rec = run(ctrl, plant, spec.duration, x0=x0,
+              meta={"scenario": scen.meta(), "seed": spec.seed, "start": START,
+                    "experiment": spec.key})
+    wall = time.perf_counter() - wall
+    metrics = record_metrics(rec, robot, tail_start=TAIL_FRACTION * spec.duration)
+    if len(rec.t):
+        err = rec.q - rec.q_ref
+        tail = rec.t >= metrics.get("tail_window", [TAIL_FRACTION * spec.duration])[0]
+        tail = tail if tail.any() else np.ones(len(rec.t), dtype=bool)
+        metrics["error_min_per_joint"] = err.min(axis=0).tolist()
+        metrics["error_max_per_joint"] = err.max(axis=0).tolist()
+        metrics["error_min_tail_per_joint"] = err[tail].min(axis=0).tolist()
+        metrics["error_max_tail_per_joint"] = err[tail].max(axis=0).tolist()
+    rec.meta["metrics"] = metrics
+    out = {
+        "key": spec.key, "metrics": metrics, "status": rec.meta["status"], "wall_s": wall,
+        "controller_settings": _jsonable(rec.meta["controller_settings"]),
+        "scenario": _jsonable(rec.meta["scenario"]),
+    }
+    if spec.keep:
+        out["record"] = rec
+    return out
+
+
+def _jsonable(obj):
+    """Nested dicts/lists with numpy values and non-finite floats made JSON-safe."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return repr(obj)
