@@ -17,8 +17,9 @@ One control step at time ``t`` with measured state ``x``:
    (:mod:`aprmpc.terminal`); warm-started from the shifted previous solution.
 6. **Check**: the terminal set is enforced when the previous plan's shifted candidate
    (Theorem 2) ends inside it, otherwise the step is solved without it (status 1, counted);
-   a failed QP is retried without the terminal set; if that fails too, the shifted previous plan plus the ancillary feedback is applied (the candidate
-   of the paper's Theorem 2), and the step is counted. Never NaN.
+   a failed QP is retried without the terminal set; if that fails too, the shifted
+   previous plan plus the ancillary feedback is applied (the candidate of the paper's
+   Theorem 2), and the step is counted. Never NaN.
 7. **Apply** ``u = u_ff + δu*(0) + K_f (x - x̄)``; here the nominal initial state is the
    measured one, ``x̄(k|k) = x(k)``, so the ancillary term acts in the tube's
    tightening and in the fallback, where ``x̄`` is the previous prediction.
@@ -211,7 +212,8 @@ class RobustAdaptiveMPC(Controller):
             raise ValueError("the tube tightening leaves no admissible state or input: "
                              "reduce w_bound or raise the limits")
         u_margin = s.terminal_input_share * self._u_hi[-1]
-        x_margin = np.concatenate([np.full(n, np.inf), 0.5 * (self._x_hi[-1, n:] - self._x_lo[-1, n:])])
+        v_range = self._x_hi[-1, n:] - self._x_lo[-1, n:]
+        x_margin = np.concatenate([np.full(n, np.inf), 0.5 * v_range])
         self.terminal_halfwidth, self.terminal_alpha = terminal_box(H, K_lqr, u_margin, x_margin)
         # estimator on the scaled regressor phi = [e; du] * phi_scale
         theta_nom = np.hstack([A, B]) / self._phi_scale

@@ -144,7 +144,8 @@ class CallableReference(Reference):
         out = self.fn(float(t))
         if len(out) != 3:
             raise DimensionError("reference must return (q_r, v_r, a_r)")
-        return tuple(as_vector(x, self.nq, name) for x, name in zip(out, ("q_r", "v_r", "a_r"), strict=False))
+        names = ("q_r", "v_r", "a_r")
+        return tuple(as_vector(x, self.nq, name) for x, name in zip(out, names, strict=True))
 
     def sample(self, t):
         rows = [self(ti) for ti in np.asarray(t, dtype=float).ravel()]

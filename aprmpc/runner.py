@@ -110,7 +110,7 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
         raise ValueError(f"duration must be > 0 seconds, got {duration}")
     robot = controller.robot
     Ts = controller.Ts
-    N = int(round(duration / Ts))
+    N = round(duration / Ts)
     n, nx = robot.nq, robot.nx
     ref = controller.reference
     if x0 is None:
