@@ -62,9 +62,16 @@ def _check(record: RunRecord, name: str) -> None:
                          f"too narrow for nq={nq}")
 
 
+def _label(value) -> str:
+    """A metadata entry as a short label (a scenario is stored as a dict with a name)."""
+    if isinstance(value, dict):
+        return str(value.get("name", "?"))
+    return str(value)
+
+
 def _default_title(record: RunRecord) -> str:
     meta = record.meta
-    parts = [str(meta[k]) for k in ("robot", "controller", "scenario") if meta.get(k)]
+    parts = [_label(meta[k]) for k in ("robot", "controller", "scenario") if meta.get(k)]
     return " · ".join(parts) if parts else "run record"
 
 
@@ -141,7 +148,7 @@ def plot_records(records: dict[str, RunRecord], path: str | Path | None = None,
         )
     if title is None:
         first = items[0][1].meta
-        parts = [str(first[k]) for k in ("robot", "scenario") if first.get(k)]
+        parts = [_label(first[k]) for k in ("robot", "scenario") if first.get(k)]
         title = " · ".join([*parts, " vs ".join(label for label, _ in items)])
     fig, axes = _new_figure(nq, title)
     colors = [f"C{i}" for i in range(10)]
