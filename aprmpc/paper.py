@@ -44,6 +44,7 @@ __all__ = [
     "fair_pid_bandwidth_bound",
     "grid_specs",
     "main_specs",
+    "reference_peak_torque",
     "scenario_kwargs",
     "settings",
     "simulate",
@@ -118,13 +119,16 @@ NOMINAL = {"name": "nominal"}
 #: Sensitivity grid around Table 3: scenario "disturbed" with these factors.
 GRID = {
     "disturbance_scale": (0.0, 0.5, 1.0, 2.0, 4.0),
-    "mass_factor": (1.0, 1.2, 1.5, 2.0),
+    "mass_factor": (1.0, 1.2, 1.5, 1.7),
     "duration": 6.0,  # shorter than the tables' runs to keep the script under 3 minutes
 }
+#: Mass factor the grid stops short of: with link 3 this heavy, tracking the reference
+#: needs more torque at joint 2 than its limit (see reference_peak_torque()).
+INFEASIBLE_MASS_FACTOR = 2.0
 #: --quick: what the test runs (short runs, 2 x 2 grid).
 QUICK = {
     "duration": 2.0,
-    "grid": {"disturbance_scale": (0.0, 2.0), "mass_factor": (1.0, 2.0), "duration": 2.0},
+    "grid": {"disturbance_scale": (0.0, 2.0), "mass_factor": (1.0, 1.5), "duration": 2.0},
 }
 #: Verdict threshold for "the controller tracks": max |error| over the tail below this [rad].
 TRACKS_MAX_ERROR = 0.05
@@ -168,7 +172,10 @@ WHY = {
                                 "(Kd Ts / J_eff = 1.7, J_eff = 1/(M^-1)_33); 8 rad/s keeps "
                                 "Kd Ts / J_eff <= 1 on every joint (fair_pid_bandwidth_bound)",
     "ctc_gains": "aprmpc.ComputedTorque's defaults",
-    "grid": "4 controllers x 20 cells; shorter runs than the tables (tail = second half)",
+    "grid": "4 controllers x 20 cells; shorter runs than the tables (tail = second half); "
+            "mass factors stop below 2.0, where the reference's inverse dynamics exceed the "
+            "500 N m limit of joint 2 even without disturbance "
+            "(derived.reference_peak_torque_N_m)",
 }
 
 # --------------------------------------------------------------------------- paper's numbers
@@ -333,9 +340,33 @@ def settings(robot=None, reference=None) -> dict:
         "sec53_joint3": {k: list(v) for k, v in PAPER_RESULTS["sec53_joint3"].items()},
     }}
     if robot is not None and reference is not None:
-        out["derived"] = {"fair_pid_bandwidth_bound_rad_s":
-                          fair_pid_bandwidth_bound(robot, reference, TS)}
+        factors = sorted({*GRID["mass_factor"], DISTURBED["mass_factor"], INFEASIBLE_MASS_FACTOR})
+        out["derived"] = {
+            "fair_pid_bandwidth_bound_rad_s": fair_pid_bandwidth_bound(robot, reference, TS),
+            "reference_peak_torque_N_m": {
+                f"mass_factor={f:g}": [round(v, 1) for v in
+                                       reference_peak_torque(robot, reference, f)]
+                for f in factors},
+            "torque_limit_N_m": np.asarray(robot.tau_max).tolist(),
+        }
     return out
+
+
+def reference_peak_torque(robot, reference, mass_factor: float = 1.0,
+                          duration: float = DURATION) -> np.ndarray:
+    """Largest |τ_i| [N·m] the plant needs to follow the reference exactly (inverse
+    dynamics on the reference, last link's mass and inertia × ``mass_factor``, no friction
+    or disturbance), per joint."""
+    import pinocchio as pin
+
+    from .plant import PlantConfig, perturbed_model
+
+    last = robot.model.njoints - 1
+    model = perturbed_model(robot, PlantConfig(mass_scale={last: mass_factor}))
+    data = model.createData()
+    Q, V, A = reference.sample(np.arange(0.0, duration, TS))
+    tau = np.array([pin.rnea(model, data, q, v, a) for q, v, a in zip(Q, V, A, strict=True)])
+    return np.abs(tau).max(axis=0)
 
 
 # --------------------------------------------------------------------------- execution

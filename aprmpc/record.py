@@ -27,6 +27,8 @@ ARRAY_FIELDS = (
     "t", "x", "x_true", "u", "u_applied", "q_ref", "v_ref", "a_ref", "disturbance",
     "step_time", "qp_status", "qp_iter", "fallback", "pred_error", "pred_error_nominal",
 )
+#: arrays a record may hold (None when the controller has no such state)
+OPTIONAL_FIELDS = ("estimate_bias", "estimate_theta_norm", "predicted")
 
 
 @dataclass
@@ -61,6 +63,13 @@ class RunRecord:
     pred_error, pred_error_nominal : ndarray, shape (N,)
         Norm of the one-step prediction error with and without adaptation (NaN where
         the controller has no prediction model).
+    estimate_bias : ndarray, shape (N, nx), optional
+        The estimator's bias ``d̂`` after the update at ``t[k]`` (adaptive MPC only).
+    estimate_theta_norm : ndarray, shape (N,), optional
+        ``‖Θ̂ − Θ₀‖_F`` of the scaled ``[ΔA ΔB]`` estimate after the update at ``t[k]``.
+    predicted : ndarray, shape (N, Np, nx), optional
+        The MPC's predicted states ``x(k+j|k)``, ``j = 1..Np`` (NaN where the step fell back);
+        recorded when ``run(..., record_predictions=True)``.
     meta : dict
         Robot, controller settings, scenario, seed, versions, metrics, status.
     """
@@ -81,6 +90,9 @@ class RunRecord:
     pred_error: np.ndarray
     pred_error_nominal: np.ndarray
     meta: dict = field(default_factory=dict)
+    estimate_bias: np.ndarray | None = None
+    estimate_theta_norm: np.ndarray | None = None
+    predicted: np.ndarray | None = None
 
     @property
     def nq(self) -> int:
@@ -107,7 +119,8 @@ class RunRecord:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The array fields by name."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "meta"}
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if f.name != "meta" and getattr(self, f.name) is not None}
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -189,4 +202,5 @@ def load_record(path: str | Path) -> RunRecord:
     missing = [k for k in ARRAY_FIELDS if k not in data]
     if missing:
         raise RecordError(f"run record {path} lacks arrays {missing}")
-    return RunRecord(**{k: data[k] for k in ARRAY_FIELDS}, meta=meta)
+    optional = {k: data[k] for k in OPTIONAL_FIELDS if k in data}
+    return RunRecord(**{k: data[k] for k in ARRAY_FIELDS}, meta=meta, **optional)

@@ -79,7 +79,8 @@ def record_metrics(record: RunRecord, robot: RobotModel, tail_start: float | Non
 
 
 def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray | None = None,
-        t0: float = 0.0, meta: dict | None = None, raise_errors: bool = False) -> RunRecord:
+        t0: float = 0.0, meta: dict | None = None, raise_errors: bool = False,
+        record_predictions: bool = False) -> RunRecord:
     """Run the closed loop for ``duration`` seconds and return the record.
 
     Parameters
@@ -100,6 +101,8 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
     raise_errors : bool
         Re-raise an exception from the loop after recording what was done (default:
         keep the partial record with ``meta["status"] = "failed: ..."``).
+    record_predictions : bool
+        Also record the MPC's predicted trajectory at every step (outside the timed step).
 
     Returns
     -------
@@ -128,6 +131,13 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
     }
     x = plant.reset(x0, t0)
     controller.reset(t0)
+    est = getattr(controller, "estimator", None)
+    if est is not None:
+        buf["estimate_bias"] = np.full((N, nx), np.nan)
+        buf["estimate_theta_norm"] = np.full(N, np.nan)
+    predicts = record_predictions and hasattr(controller, "predicted_states")
+    if predicts:
+        buf["predicted"] = np.full((N, controller.Np, nx), np.nan)
     status, done = "complete", N
     wall = time.perf_counter()
     k = 0
@@ -145,6 +155,11 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
             buf["fallback"][k] = info.fallback
             buf["pred_error"][k] = info.pred_error
             buf["pred_error_nominal"][k] = info.pred_error_nominal
+            if est is not None:
+                buf["estimate_bias"][k] = est.bias
+                buf["estimate_theta_norm"][k] = np.linalg.norm(est.theta - est.theta0)
+            if predicts and not info.fallback:
+                buf["predicted"][k] = controller.predicted_states()
             x = plant.step(tau, Ts)
             buf["u_applied"][k] = plant.last_torque
             buf["disturbance"][k] = plant.last_disturbance
@@ -154,7 +169,7 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
         if raise_errors:
             raise
     arrays = {key: val[:done] for key, val in buf.items()}
-    record = RunRecord(**arrays, meta={})
+    record = RunRecord(**arrays, meta={})  # optional arrays are keyword fields too
     record.meta = {
         "robot": robot.name if robot.name in ("three_link", "ur5", "panda")
         else str(robot.urdf_path),
