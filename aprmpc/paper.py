@@ -103,10 +103,12 @@ MPC_OPTIONS = {
     "v_limit_share": 1.0,
     "q_limit_margin": 0.0,
 }
-#: ProxQP settings of the MPC's QP (aprmpc.condensed_qp.QPSettings fields).
+#: ProxQP accuracy of the MPC's QP (aprmpc.condensed_qp.QPSettings fields); the other
+#: fields (exact speed-ups such as screening) keep the library's defaults and are recorded
+#: per run in settings.json ("controllers").
 QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "verbose": False}
 
-FAIR_PID_BANDWIDTH = 8.0  #: [rad/s], see fair_pid_bandwidth_bound()
+FAIR_PID_BANDWIDTH = 15.0  #: [rad/s], aprmpc.FairPID's default; see fair_pid_bandwidth_bound()
 CTC_GAINS = {"kp": 400.0, "kd": 40.0}  #: computed torque, critically damped at 20 rad/s
 
 #: §5.4's "unknown disturbance" (not given): the "disturbed" scenario of aprmpc.scenarios
@@ -120,7 +122,7 @@ NOMINAL = {"name": "nominal"}
 GRID = {
     "disturbance_scale": (0.0, 0.5, 1.0, 2.0, 4.0),
     "mass_factor": (1.0, 1.2, 1.5, 1.7),
-    "duration": 6.0,  # shorter than the tables' runs to keep the script under 3 minutes
+    "duration": DURATION,  # as the tables; --grid-duration shortens it
 }
 #: Mass factor the grid stops short of: with link 3 this heavy, tracking the reference
 #: needs more torque at joint 2 than its limit (see reference_peak_torque()).
@@ -167,12 +169,12 @@ WHY = {
             "shows the steady tracking the paper's numbers seem to describe",
     "disturbed_scenario": "the paper gives neither the disturbance nor the uncertainty of "
                           "§5.4; this is the task of PAPER_NOTES.md plus friction",
-    "fair_pid_bandwidth_rad_s": "aprmpc.FairPID's default 15 rad/s makes the discrete "
-                                "derivative loop of joint 3 chatter at the Nyquist frequency "
-                                "(Kd Ts / J_eff = 1.7, J_eff = 1/(M^-1)_33); 8 rad/s keeps "
-                                "Kd Ts / J_eff <= 1 on every joint (fair_pid_bandwidth_bound)",
+    "fair_pid_bandwidth_rad_s": "aprmpc.FairPID's default: gains scaled by the effective "
+                                "inertia J_eff = 1/(M^-1)_ii give Kd Ts / J_eff = 3 w Ts = "
+                                "0.45, well inside the sampled derivative loop's stability "
+                                "(fair_pid_bandwidth_bound)",
     "ctc_gains": "aprmpc.ComputedTorque's defaults",
-    "grid": "4 controllers x 20 cells; shorter runs than the tables (tail = second half); "
+    "grid": "4 controllers x 20 cells, runs as long as the tables' (tail = second half); "
             "mass factors stop below 2.0, where the reference's inverse dynamics exceed the "
             "500 N m limit of joint 2 even without disturbance "
             "(derived.reference_peak_torque_N_m)",
@@ -320,16 +322,13 @@ def fair_pid_bandwidth_bound(robot, reference, Ts: float = TS) -> float:
     """Largest bandwidth ω [rad/s] of :class:`aprmpc.FairPID` with ``Kd Ts / J_eff,i <= 1``
     on every joint at ``q_r(0)``.
 
-    FairPID sets ``Kd_i = 3 J_i ω`` with ``J_i = M_ii``; the joint's effective inertia
-    with the others free is ``J_eff,i = 1 / (M⁻¹)_ii`` (smaller when links couple), and a
-    sampled derivative loop with ``Kd Ts / J_eff`` near 2 oscillates at the Nyquist
-    frequency.
+    FairPID sets ``Kd_i = 3 J_eff,i ω`` with the effective inertia ``J_eff,i = 1 / (M⁻¹)_ii``,
+    so ``Kd Ts / J_eff = 3 ω Ts`` on every joint; a sampled derivative loop with that ratio
+    near 2 oscillates at the Nyquist frequency. (``robot`` and ``reference`` are kept for
+    the record: the bound no longer depends on the arm.)
     """
-    q0 = reference(0.0)[0]
-    M = robot.mass_matrix(q0)
-    J = np.diag(M)
-    J_eff = 1.0 / np.diag(np.linalg.inv(M))
-    return float(np.min(J_eff / (3.0 * J * Ts)))
+    del robot, reference
+    return float(1.0 / (3.0 * Ts))
 
 
 def settings(robot=None, reference=None) -> dict:
@@ -340,14 +339,20 @@ def settings(robot=None, reference=None) -> dict:
         "sec53_joint3": {k: list(v) for k, v in PAPER_RESULTS["sec53_joint3"].items()},
     }}
     if robot is not None and reference is not None:
+        q0 = reference(0.0)[0]
         factors = sorted({*GRID["mass_factor"], DISTURBED["mass_factor"], INFEASIBLE_MASS_FACTOR})
         out["derived"] = {
             "fair_pid_bandwidth_bound_rad_s": fair_pid_bandwidth_bound(robot, reference, TS),
             "reference_peak_torque_N_m": {
-                f"mass_factor={f:g}": [round(v, 1) for v in
+                f"mass_factor={f:g}": [round(float(v), 1) for v in
                                        reference_peak_torque(robot, reference, f)]
                 for f in factors},
             "torque_limit_N_m": np.asarray(robot.tau_max).tolist(),
+            "joint_inertia_M_ii_at_q_r0_kg_m2": [round(float(v), 2) for v in
+                                                 np.diag(robot.mass_matrix(q0))],
+            "gravity_torque_at_q_r0_N_m": [round(float(v), 1) for v in robot.gravity(q0)],
+            "paper_pid_max_stable_inertia_kg_m2": round(
+                PID_GAINS["kd"] * PID_GAINS["kp"] / PID_GAINS["ki"], 2),
         }
     return out
 

@@ -70,9 +70,13 @@ class PID(Controller):
 class FairPID(PID):
     """PID with gravity compensation and gains scaled to each joint's inertia.
 
-    With ``J_i = M_ii(q)`` at the reference's start, the gains place the closed-loop
-    poles of ``J s³ + Kd s² + Kp s + Ki`` at ``-ω`` (triple pole):
-    ``Kp = 3 J ω²``, ``Kd = 3 J ω``, ``Ki = J ω³``.
+    With the effective inertia ``J_i = 1 / (M⁻¹(q))_ii`` at the reference's start (the
+    inertia joint ``i`` shows when the other joints are free; smaller than ``M_ii`` where
+    links couple), the gains place the closed-loop poles of ``J s³ + Kd s² + Kp s + Ki``
+    at ``-ω`` (triple pole): ``Kp = 3 J ω²``, ``Kd = 3 J ω``, ``Ki = J ω³``. The sampled
+    derivative loop then has ``Kd Ts / J = 3 ω Ts`` (0.45 at the defaults), far from the
+    value 2 where it oscillates at the Nyquist frequency. Scaling by ``M_ii`` instead made
+    joint 3 of the paper's arm chatter at 15 rad/s (``M_33 / J_3 ≈ 3.8``).
 
     Parameters
     ----------
@@ -87,7 +91,7 @@ class FairPID(PID):
         from .reference import as_reference
 
         q0 = as_reference(ref, robot.nq)(0.0)[0]
-        J = np.diag(robot.mass_matrix(q0)).copy()
+        J = 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(q0)))
         w = float(bandwidth)
         if not w > 0:
             raise ValueError(f"bandwidth must be > 0, got {bandwidth}")

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import itertools
 import json
 import math
 import os
@@ -334,7 +335,7 @@ def _ranking(values: dict[str, float]) -> str:
 
 # =========================================================================== verdicts
 def _order_holds(vals: list[float]) -> bool:
-    return all(a < b for a, b in zip(vals, vals[1:], strict=False))
+    return all(a < b for a, b in itertools.pairwise(vals))
 
 
 def _col(table: dict, key: str) -> int:
@@ -365,7 +366,9 @@ def build_verdicts(tables: dict) -> list[dict]:
             ev = "; ".join(
                 f"joint {j}: " + ", ".join(f"λ={lam:g} {per[(lam, j)]:.3e}"
                                            for lam in paper.LAMBDAS) for j in (1, 2, 3))
-            ev += f"; largest spread across λ: {100 * spread:.2g} %"
+            best_lam = [min(paper.LAMBDAS, key=lambda lam, j=j: per[(lam, j)]) for j in (1, 2, 3)]
+            ev += (f"; largest spread across λ: {100 * spread:.2g} %; lowest RMSE at λ = "
+                   + ", ".join(f"{b:g} (joint {j})" for j, b in enumerate(best_lam, 1)))
             add(f"λ = 0.01 gives the lowest RMSE on every joint, {scen}{suffix}", metric,
                 best, ev, "yes" if not suffix else "—")
             add(f"RMSE falls as λ falls (0.5 → 0.1 → 0.01) on every joint, {scen}{suffix}",
@@ -434,9 +437,14 @@ def build_verdicts(tables: dict) -> list[dict]:
 
 
 # =========================================================================== rendering
+def _md(text) -> str:
+    """Text for a markdown table cell (pipes escaped)."""
+    return str(text).replace("|", "\\|")
+
+
 def render_table(t: dict) -> str:
     """A table as GitHub markdown (title, header, rows, note)."""
-    lines = [f"**{t['title']}**", "", "| " + " | ".join(t["labels"]) + " |",
+    lines = [f"**{t['title']}**", "", "| " + " | ".join(_md(x) for x in t["labels"]) + " |",
              "|" + "|".join("---" for _ in t["labels"]) + "|"]
     for row in t["rows"]:
         cells = []
@@ -449,7 +457,7 @@ def render_table(t: dict) -> str:
                 cells.append(_fmt(v, ".0f"))
             else:
                 cells.append(_fmt(v))
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(_md(c) for c in cells) + " |")
     lines += ["", f"*{t['note']}*"]
     return "\n".join(lines)
 
@@ -467,8 +475,8 @@ def render_verdicts(verdicts: list[dict]) -> str:
     lines = ["| claim | measured by | paper | holds in our runs | our numbers |",
              "|---|---|---|---|---|"]
     for v in verdicts:
-        lines.append(f"| {v['claim']} | {v['metric']} | {v['paper']} | "
-                     f"**{'yes' if v['holds'] else 'no'}** | {v['evidence']} |")
+        lines.append(f"| {_md(v['claim'])} | {_md(v['metric'])} | {v['paper']} | "
+                     f"**{'yes' if v['holds'] else 'no'}** | {_md(v['evidence'])} |")
     return "\n".join(lines)
 
 
@@ -490,7 +498,7 @@ def render_settings(settings: dict) -> str:
     lines = ["| | setting | value |", "|---|---|---|"]
     for group in ("given", "chosen", "derived"):
         for k, v in _flatten(settings.get(group, {})):
-            lines.append(f"| {group} | `{k}` | {v.replace('|', '/')} |")
+            lines.append(f"| {group} | `{k}` | {_md(v)} |")
     lines += ["", "Why the chosen values:", ""]
     lines += [f"- `{k}`: {v}" for k, v in settings.get("why", {}).items()]
     return "\n".join(lines)
@@ -627,6 +635,12 @@ def plot_errors(records: dict, path: Path, title: str, tail_start: float) -> Non
             axes[j, 0].plot(rec.t, e[:, j], color=f"C{i}", lw=1.1, label=label)
             axes[j, 1].semilogy(rec.t, np.maximum(np.abs(e[:, j]), 1e-12), color=f"C{i}",
                                 lw=0.9, label=label)
+    floor = [1e-10] * nq  # log-axis bottom: the 1st percentile of |e| after t = 0
+    for j in range(nq):
+        lows = [np.percentile(np.abs((r.q - r.q_ref)[1:, j]), 1) for r in records.values()
+                if len(r.t) > 1]
+        floor[j] = max(1e-10, 0.5 * min(lows)) if lows else 1e-10
+        axes[j, 1].set_ylim(bottom=floor[j])
     for j in range(nq):
         axes[j, 0].set_ylabel(f"e{j + 1} = q{j + 1} − q_r,{j + 1} [rad]")
         axes[j, 1].set_ylabel(f"|e{j + 1}| [rad], log scale")
@@ -642,43 +656,46 @@ def plot_errors(records: dict, path: Path, title: str, tail_start: float) -> Non
 
 
 def plot_tracking(records: dict, path: Path, title: str, tail_start: float) -> None:
-    """Rows = joints: q and q_r [rad] against time, with a zoomed inset in the tail."""
+    """Rows = joints: q and q_r [rad] against time (left) and a zoom on 0.2 s around the
+    reference's first peak in the tail (right, the window marked on the left)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     nq = 3
-    fig, axes = _figure(nq, 1, (12, 9))
+    fig = Figure(figsize=(14, 9), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.asarray(fig.subplots(nq, 2, squeeze=False, width_ratios=[3, 1.3]))
     first = next(iter(records.values()))
     t = first.t
     for j in range(nq):
-        ax = axes[j, 0]
+        ax, zoom = axes[j]
         ax.plot(t, first.q_ref[:, j], "k--", lw=1.2, label="reference q_r")
         for i, (label, rec) in enumerate(records.items()):
             ax.plot(rec.t, rec.q[:, j], color=f"C{i}", lw=1.1, label=label)
-        ax.set_ylabel(f"q{j + 1} [rad]")
-        ax.set_xlabel("time [s]")
-        ax.grid(True, alpha=0.3)
-        # inset: 0.2 s around the first peak of the reference in the tail
         w = aprmpc.PaperReference.FREQUENCIES[j]
         k = math.ceil((w * tail_start - math.pi / 2) / (2 * math.pi))
         tc = (math.pi / 2 + 2 * math.pi * k) / w
         if tc > t[-1] - 0.1:
             tc = 0.5 * (tail_start + t[-1])
         win = (t >= tc - 0.1) & (t <= tc + 0.1)
-        if win.sum() < 3:
-            continue
-        ins = ax.inset_axes([0.64, 0.06, 0.33, 0.42])
-        ins.plot(t[win], first.q_ref[win, j], "k--", lw=1.2)
+        zoom.plot(t[win], first.q_ref[win, j], "k--", lw=1.4)
         close = [first.q_ref[win, j]]
         for i, (label, rec) in enumerate(records.items()):
-            ins.plot(rec.t[win], rec.q[win, j], color=f"C{i}", lw=1.1)
+            zoom.plot(rec.t[win], rec.q[win, j], color=f"C{i}", lw=1.2)
             if label.startswith(("APRMPC", "MPC")):
                 close.append(rec.q[win, j])
         lo, hi = min(c.min() for c in close), max(c.max() for c in close)
         pad = 0.15 * (hi - lo) + 1e-6
-        ins.set_ylim(lo - pad, hi + pad)
-        ins.set_xlim(t[win][0], t[win][-1])
-        ins.tick_params(labelsize=7)
-        ins.set_title(f"zoom t = {tc:.2f} ± 0.1 s", fontsize=7)
-        ax.indicate_inset_zoom(ins, edgecolor="0.3")
-    axes[0, 0].legend(loc="upper left", fontsize="small", ncol=2)
+        zoom.set_ylim(lo - pad, hi + pad)
+        zoom.set_xlim(t[win][0], t[win][-1])
+        zoom.set_title(f"zoom: t = {tc:.2f} ± 0.1 s", fontsize="small")
+        ax.indicate_inset([t[win][0], lo - pad, t[win][-1] - t[win][0], hi - lo + 2 * pad],
+                          edgecolor="0.2")
+        for a in (ax, zoom):
+            a.set_ylabel(f"q{j + 1} [rad]")
+            a.set_xlabel("time [s]")
+            a.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize="small", ncol=2)
     fig.suptitle(title)
     _save_png(fig, path)
 
@@ -736,8 +753,8 @@ def plot_ranking(table: dict, path: Path, title: str) -> None:
     fig, axes = _figure(1, 2, (15, 1.6 + 1.3 * len(mfs)))
     short = {LABELS[c]: s for c, s in zip(paper.GRID_CONTROLLERS,
                                           ("A", "M", "C", "F"), strict=True)}
-    for ax, pre, rk, name in ((axes[0, 0], "rmse_tail_", "ranking_rmse_tail", "RMSE, tail"),
-                              (axes[0, 1], "iafv_", "ranking_iafv", "IAFV")):
+    for ax, rk, name in ((axes[0, 0], "ranking_rmse_tail", "RMSE, tail"),
+                         (axes[0, 1], "ranking_iafv", "IAFV")):
         rank = np.zeros((len(mfs), len(dss)))
         for r in rows:
             i, j = mfs.index(r[0]), dss.index(r[1])

@@ -1,0 +1,73 @@
+"""Shared problem factories for the controller, estimator, tube and runner tests.
+
+Closed-loop runs are the expensive part of these tests, so :func:`closed_loop` caches
+them for the whole session: several modules ask for the same nominal runs and pay for
+them once. A cached run is shared, so tests must only read it.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+
+import aprmpc
+from aprmpc.runner import run
+
+TS = 0.01
+MPC_NAMES = ("aprmpc", "mpc")
+#: length of the cached runs [s]: long enough for a transient-free tail (1.5-3 s)
+DURATION = 3.0
+
+
+@cache
+def closed_loop(robot: aprmpc.RobotModel, controller: str, scenario: str = "nominal",
+                duration: float = DURATION, seed: int = 0, options: tuple = ()):
+    """``(controller, record)`` of ``controller`` (a factory name) tracking the default
+    reference of ``robot`` on scenario ``scenario``'s plant, started at rest on ``q_r(0)``.
+
+    ``options`` are the controller's keyword options as a tuple of ``(name, value)``
+    pairs (hashable, for the cache). MPC runs record their predicted trajectories.
+    """
+    ref = aprmpc.default_reference(robot)
+    ctrl = aprmpc.make_controller(controller, robot, ref, TS, **dict(options))
+    plant = aprmpc.Plant(robot, aprmpc.make_scenario(scenario, robot, seed=seed).config)
+    rec = run(ctrl, plant, duration, record_predictions=controller in MPC_NAMES)
+    return ctrl, rec
+
+
+def run_plant(controller: aprmpc.Controller, config: aprmpc.PlantConfig | None = None,
+              duration: float = DURATION, **kwargs) -> aprmpc.RunRecord:
+    """One uncached closed-loop run of ``controller`` on a plant built from ``config``."""
+    return run(controller, aprmpc.Plant(controller.robot, config), duration, **kwargs)
+
+
+def tail(record: aprmpc.RunRecord) -> np.ndarray:
+    """Mask of the second half of a run (after the start-at-rest transient)."""
+    return record.t >= 0.5 * (record.t[-1] + (record.t[1] - record.t[0]))
+
+
+def reference_start_model(robot: aprmpc.RobotModel, Ts: float = TS, t0: float = 0.0):
+    """``(A, B)``: ZOH model of the arm linearised on the default reference at ``t0`` with
+    the inverse-dynamics torque, computed independently of the MPC."""
+    q, v, a = aprmpc.default_reference(robot)(t0)
+    tau = robot.inverse_dynamics(q, v, a)
+    A_l, B_l = robot.linearize(q, v, tau)
+    return aprmpc.discretize(A_l.copy(), B_l.copy(), Ts)
+
+
+def mpc_weights(robot: aprmpc.RobotModel, settings: aprmpc.MPCSettings | None = None):
+    """``(Q, R)`` of the MPC's cost built from the (default) settings' fields."""
+    s = settings or aprmpc.MPCSettings()
+    n = robot.nv
+    Q = np.diag(np.concatenate([np.full(n, float(s.q_weight)), np.full(n, float(s.v_weight))]))
+    R = np.diag(np.full(n, float(s.r_weight)))
+    return Q, R
+
+
+def velocity_gain(robot: aprmpc.RobotModel, bandwidth: float, t0: float = 0.0) -> np.ndarray:
+    """The paper's velocity-only ancillary gain ``[0 | -diag(J_i ω_f)]`` at ``q_r(t0)``."""
+    q = aprmpc.default_reference(robot)(t0)[0]
+    J = np.diag(robot.mass_matrix(q))
+    n = robot.nv
+    return np.hstack([np.zeros((n, n)), -np.diag(J * bandwidth)])
