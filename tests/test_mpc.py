@@ -192,13 +192,14 @@ def test_counters_match_the_recorded_statuses(three_link):
 @pytest.mark.xfail(strict=True, reason=D_SIGN_BUG)
 def test_nominal_one_step_prediction_is_exact_on_the_nominal_plant(three_link):
     """On the nominal plant the MPC's nominal one-step prediction (linearisation + ZOH +
-    affine term) misses the next error by < 1e-5 in the tail, far below the reference's
-    motion per step (~1e-2): linearisation and affine term are consistent."""
+    affine term) misses the next error by < 1e-5 in the tail, a tenth of the state's
+    tracking error or less: linearisation and affine term are consistent."""
     _, rec = closed_loop(three_link, "mpc")
-    motion = np.linalg.norm(np.diff(np.hstack([rec.q_ref, rec.v_ref]), axis=0), axis=1)
-    pen = rec.pred_error_nominal[tail(rec)]
-    assert np.median(motion) > 1e-3
-    assert np.median(pen) < 1e-5, np.median(pen)
+    m = tail(rec)
+    error = np.linalg.norm(rec.x - np.hstack([rec.q_ref, rec.v_ref]), axis=1)[m]
+    pen = np.median(rec.pred_error_nominal[m])
+    assert pen < 1e-5, pen
+    assert pen < 0.1 * np.median(error)
 
 
 @pytest.mark.xfail(strict=True, reason=D_SIGN_BUG)
@@ -288,14 +289,17 @@ def test_active_velocity_limit_is_respected_by_the_mpc_only(three_link, ref):
 
 @pytest.mark.xfail(strict=True, reason="the tube covers w in W, but the adapted model's one-step "
                    "error is w - (bias estimate learnt from past w), up to 2 w_bar: an active "
-                   "limit is exceeded by ~1e-2 rad/s under a random torque inside W")
+                   "limit is exceeded by 1e-2 to 6e-2 rad/s under a random torque inside W")
 def test_active_velocity_limit_holds_under_a_disturbance_inside_w(three_link, ref):
-    """With a random torque inside W (95 % of w_bar, uniform per sample) and the velocity
-    limit cut to 20 %, APRMPC keeps every speed within the limit (the tube's promise)."""
-    ctrl = APRMPC(three_link, ref, v_limit_share=0.2)
-    rec = run_plant(ctrl, aprmpc.PlantConfig(torque_noise=0.95 * ctrl.w_bar, seed=1))
-    assert np.all(np.abs(rec.disturbance) <= ctrl.w_bar)
-    assert np.all(np.abs(rec.x_true[:, 3:]) <= 0.2 * three_link.v_max + 1e-3)
+    """With a random torque inside W (95 % of w_bar, uniform per sample; three seeds) and
+    the velocity limit cut to 20 %, APRMPC keeps every speed within the limit (the tube's
+    promise)."""
+    for seed in (1, 3, 6):
+        ctrl = APRMPC(three_link, ref, v_limit_share=0.2)
+        cfg = aprmpc.PlantConfig(torque_noise=0.95 * ctrl.w_bar, seed=seed)
+        rec = run_plant(ctrl, cfg, duration=2.0)
+        assert np.all(np.abs(rec.disturbance) <= ctrl.w_bar)
+        assert np.all(np.abs(rec.x_true[:, 3:]) <= 0.2 * three_link.v_max + 1e-3), seed
 
 
 # ---------------------------------------------------------------- failures and fallback

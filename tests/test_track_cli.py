@@ -131,19 +131,26 @@ def bad_runs(tmp_path_factory):
         return dict(pool.map(launch, BAD_OPTIONS.items()))
 
 
-@pytest.mark.parametrize("case", [
-    pytest.param(k, marks=pytest.mark.xfail(strict=True, reason=ARGPARSE_USAGE))
-    if k == "unknown controller" else k for k in BAD_OPTIONS])
-def test_bad_option_exits_with_a_one_line_reason(bad_runs, case):
-    """A bad option exits non-zero with one line on stderr naming the culprit, no
-    traceback, and no run record."""
+@pytest.mark.parametrize("case", list(BAD_OPTIONS))
+def test_bad_option_is_refused_with_its_reason(bad_runs, case):
+    """A bad option exits non-zero, its last stderr line "track.py: error: ..." names the
+    culprit, there is no traceback and no run record is written."""
     res, out = bad_runs[case]
     needle = BAD_OPTIONS[case][1]
     assert res.returncode != 0
     assert "Traceback" not in res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert lines and needle in lines[-1] and lines[-1].startswith("track.py: error:")
+    assert lines and lines[-1].startswith("track.py: error:") and needle in lines[-1]
     assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize("case", [
+    pytest.param(k, marks=pytest.mark.xfail(strict=True, reason=ARGPARSE_USAGE))
+    if k == "unknown controller" else k for k in BAD_OPTIONS])
+def test_bad_option_reason_is_one_line(bad_runs, case):
+    """The reason for refusing a bad option is a single line on stderr."""
+    res, _ = bad_runs[case]
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, res.stderr
 
 

@@ -69,12 +69,12 @@ def test_vertex_sequences_reach_the_half_widths(system):
     xt, ut = tube_halfwidths(A_K, Bw, w_bar, K, NP)
     powers = [np.linalg.matrix_power(A_K, i) @ Bw for i in range(NP)]
     for j in range(1, NP + 1):
-        for rows, widths, C in ((xt[j], "x", np.eye(A_K.shape[0])), (ut[j], "u", K)):
+        for rows, label, C in ((xt[j], "x", np.eye(A_K.shape[0])), (ut[j], "u", K)):
             for r, width in enumerate(rows):
                 # ω_{j-1-i} = w̄ sign(row r of C A_K^i Bw)
                 w_seq = [w_bar * np.sign((C @ powers[j - 1 - m])[r]) for m in range(j)]
                 x = _propagate(A_K, Bw, np.array(w_seq))[-1]
-                assert (C @ x)[r] == pytest.approx(width, rel=1e-9, abs=1e-15), (j, widths, r)
+                assert (C @ x)[r] == pytest.approx(width, rel=1e-9, abs=1e-15), (j, label, r)
 
 
 def test_tube_starts_at_zero_and_grows(system):

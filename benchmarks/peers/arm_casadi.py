@@ -11,9 +11,16 @@ The geometry is the header of ``robots/three_link_arm.urdf``:
   I = diag(0, 0.83̅, 0.83̅);
 - gravity 9.8 m/s² along −z.
 
-The equations of motion come from the Lagrangian ``L = T − V`` with CasADi's automatic
-differentiation: ``M = ∂²T/∂q̇²``, ``h = (∂/∂q ∂T/∂q̇) q̇ − ∂T/∂q + ∂V/∂q`` and
-``q̈ = M⁻¹ (τ − h)``. ``check`` compares it with ``pinocchio.aba`` before it is used.
+Two independent derivations:
+
+- :func:`forward_dynamics`: the Lagrangian ``L = T − V`` with CasADi's automatic
+  differentiation, ``M = ∂²T/∂q̇²``, ``h = (∂/∂q ∂T/∂q̇) q̇ − ∂T/∂q + ∂V/∂q``,
+  ``q̈ = M⁻¹ (τ − h)`` (an ODE; its expression graph is large);
+- :func:`inverse_dynamics`: recursive Newton-Euler, ``τ = M q̈ + h`` (144 operations), which
+  the do-mpc peer uses in implicit (DAE) form.
+
+:func:`check` compares the first with ``pinocchio.aba`` and the second with
+``pinocchio.rnea`` before either is used.
 """
 
 from __future__ import annotations
@@ -76,11 +83,54 @@ def forward_dynamics(sym=ca.SX) -> ca.Function:
     return ca.Function("arm_aba", [q, dq, tau], [qdd], ["q", "dq", "tau"], ["qdd"])
 
 
+def _rnea(q, dq, ddq):
+    """Recursive Newton-Euler in the body frames: ``tau = M(q) ddq + C(q, dq) dq + G(q)``.
+
+    Frame i turns with joint i about its axis ``z_i``; ``p_i`` is joint i's origin in
+    frame i-1, ``c_i`` the COM of link i in frame i. Gravity enters as an upward
+    acceleration of the base."""
+    axes = (ca.DM([0, 0, 1]), ca.DM([0, 1, 0]), ca.DM([0, 1, 0]))
+    origins = (ca.DM([0, 0, 0]), ca.DM([0, 0, L1]), ca.DM([L2, 0, 0]))
+    coms = (ca.DM([0, 0, COMS[0]]), ca.DM([COMS[1], 0, 0]), ca.DM([COMS[2], 0, 0]))
+    rots = (_rz(q[0]), _ry(q[1]), _ry(q[2]))  # frame i in frame i-1
+    w = ca.DM.zeros(3)
+    dw = ca.DM.zeros(3)
+    a = ca.DM([0, 0, G0])
+    forces, torques = [], []
+    for i in range(3):
+        Rt = rots[i].T
+        p = origins[i]
+        a = Rt @ (a + ca.cross(dw, p) + ca.cross(w, ca.cross(w, p)))
+        w_parent = Rt @ w
+        w = w_parent + dq[i] * axes[i]
+        dw = Rt @ dw + ddq[i] * axes[i] + ca.cross(w_parent, dq[i] * axes[i])
+        c = coms[i]
+        ac = a + ca.cross(dw, c) + ca.cross(w, ca.cross(w, c))
+        inertia = ca.diag(ca.DM(INERTIAS[i]))
+        F = MASSES[i] * ac
+        forces.append(F)
+        torques.append(inertia @ dw + ca.cross(w, inertia @ w) + ca.cross(c, F))
+    tau = [None] * 3
+    f_next = ca.DM.zeros(3)
+    n_next = ca.DM.zeros(3)
+    for i in reversed(range(3)):
+        if i < 2:
+            R, p = rots[i + 1], origins[i + 1]
+            f_child, n_child = R @ f_next, R @ n_next
+            f_next = forces[i] + f_child
+            n_next = torques[i] + n_child + ca.cross(p, f_child)
+        else:
+            f_next, n_next = forces[i], torques[i]
+        tau[i] = ca.dot(n_next, axes[i])
+    return ca.vertcat(*tau)
+
+
 def inverse_dynamics(sym=ca.SX) -> ca.Function:
-    """``tau = M(q) qdd + h(q, dq)`` (for an implicit, DAE form of the model)."""
+    """``tau = M(q) qdd + h(q, dq)`` by recursive Newton-Euler (for the implicit, DAE form
+    of the model)."""
     q, dq, qdd = sym.sym("q", 3), sym.sym("dq", 3), sym.sym("qdd", 3)
-    M, h = _lagrangian_terms(q, dq)
-    return ca.Function("arm_rnea", [q, dq, qdd], [M @ qdd + h], ["q", "dq", "qdd"], ["tau"])
+    return ca.Function("arm_rnea", [q, dq, qdd], [_rnea(q, dq, qdd)], ["q", "dq", "qdd"],
+                       ["tau"])
 
 
 def check(robot, n: int = 200, seed: int = 0) -> dict:
@@ -108,8 +158,8 @@ def check(robot, n: int = 200, seed: int = 0) -> dict:
     g_ours = np.array(f(q0, q0, q0)).ravel()
     g_ref = aba(robot, q0, q0, q0)
     return {"ok": worst_rel < 1e-9 and worst_inv < 1e-9,
-            "what": f"CasADi Lagrangian model vs pinocchio.aba (forward) and pinocchio.rnea "
-            f"(inverse) at {n} random states each (q, v, tau within limits, gravity included)",
+            "what": f"CasADi models vs Pinocchio: Lagrangian forward dynamics vs pinocchio.aba, "
+            f"Newton-Euler inverse dynamics vs pinocchio.rnea, at {n} random states each (q, v, tau within limits, gravity included)",
             "max_abs_error": worst_abs, "max_rel_error": worst_rel,
             "max_rel_error_inverse": worst_inv,
             "free_fall_at_q0": {"casadi": g_ours.tolist(), "pinocchio": g_ref.tolist()}}

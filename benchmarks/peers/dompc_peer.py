@@ -12,6 +12,7 @@ starts IPOPT from its previous solution; its history logging is kept lean
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 from aprmpc.controller import Controller
 
@@ -65,20 +66,39 @@ class DoMPCPeer(Controller):
         mpc.bounds["upper", "_u", "tau"] = tm
         self._tvp = mpc.get_tvp_template()
         self.horizon = RefHorizon(robot, self.reference, task.Ts, task.Np)
+        self._flat_ok = False
+        self._flat_ok = self._check_flat_layout()
         mpc.set_tvp_fun(self._tvp_fun)
         mpc.setup()
         self.mpc = mpc
         self.reset()
 
     def _tvp_fun(self, t_now):
+        """do-mpc's time-varying parameters over the horizon. Filling the template field
+        by field costs about 0.2 ms per field through casadi's struct indexing, so after
+        checking once that the flat layout is ``[q_r; v_r; u_ff]`` per node, the whole
+        vector is written at once."""
         hz = self.horizon
         hz.update(float(np.asarray(t_now).ravel()[0]))
-        n, tvp = self.nv, self._tvp
+        tvp = self._tvp
+        if self._flat_ok:
+            tvp.master = ca.DM(np.hstack([hz.X, hz.U]).ravel())
+            return tvp
+        n = self.nv
         for k in range(self.task.Np + 1):
             tvp["_tvp", k, "q_r"] = hz.X[k, :n]
             tvp["_tvp", k, "v_r"] = hz.X[k, n:]
             tvp["_tvp", k, "u_ff"] = hz.U[k]
         return tvp
+
+    def _check_flat_layout(self) -> bool:
+        hz = self.horizon
+        hz.reset()
+        self._flat_ok = False
+        slow = np.array(self._tvp_fun(0.37).master).ravel().copy()
+        flat = np.hstack([hz.X, hz.U]).ravel()
+        hz.reset()
+        return slow.shape == flat.shape and bool(np.array_equal(slow, flat))
 
     def reset(self, t0: float = 0.0) -> None:
         super().reset(t0)
