@@ -36,7 +36,10 @@ class QPSettings:
     eps_abs : float
         Absolute primal/dual residual tolerance (on the objective-scaled problem).
     max_iter : int
-        Iteration limit; reaching it counts as a failure.
+        Outer iteration limit; reaching it counts as a failure.
+    max_iter_in : int
+        Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
+        run for minutes).
     screening : bool
         Solve without the state rows of stages 1..Np-1 first and keep that solution when
         it satisfies them (exact; see :meth:`CondensedQP.solve`).
@@ -47,6 +50,7 @@ class QPSettings:
     eps_abs: float = 1e-6
     eps_rel: float = 0.0
     max_iter: int = 500
+    max_iter_in: int = 20
     verbose: bool = False
     screening: bool = True
     row_tol: float = 1e-6
@@ -93,6 +97,7 @@ class CondensedQP:
             s = qp.settings
             s.eps_abs, s.eps_rel = self.settings.eps_abs, self.settings.eps_rel
             s.max_iter, s.verbose = self.settings.max_iter, self.settings.verbose
+            s.max_iter_in = self.settings.max_iter_in
             s.initial_guess = _PROXQP.InitialGuess.WARM_START
         self.screening = self.settings.screening
         self.row_tol = self.settings.row_tol

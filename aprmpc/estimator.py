@@ -13,9 +13,11 @@ N·m, :math:`\lambda\Phi^\top\Phi \gg 2` for λ = 0.01 and the raw law diverges 
    \varphi)` gives :math:`\lambda_k\varphi^\top\varphi < \lambda` and eq. 17 holds by
    construction for every λ < 2 (α = 2 − λ);
 3. optionally estimates a **bias** (constant regressor entry) with its own gain γ:
-   :math:`\hat d \mathrel{+}= \gamma\, e`, the affine term that ``Φ = [x; u]`` cannot carry;
-   the joint law is a gradient law with gain diag(λ_k I, γ) whose eq.-17 analogue
-   :math:`\lambda_k\varphi^\top\varphi + \gamma < 2` holds for λ < 1, γ ≤ 1;
+   :math:`\hat d \mathrel{+}= \gamma\, e / (1 + \varphi^\top\varphi)`, the affine term that
+   ``Φ = [x; u]`` cannot carry; the joint law is the normalised gradient law with gain
+   diag(λ I, γ) on the regressor ``[φ; 1]``, whose eq.-17 analogue
+   :math:`(\lambda\varphi^\top\varphi + \gamma)/(1 + \varphi^\top\varphi) < 2` holds for
+   λ < 2, γ ≤ 1 (with ``V = ‖Θ̃‖²/λ + ‖d̃‖²/γ``, ``ΔV < 0``);
 4. **projects** (Assumption A1): ``‖Θ̂ - Θ₀‖_F ≤ ρ_Θ`` by radial scaling and
    ``|d̂_i| ≤ d_max,i`` by clipping.
 """
@@ -79,10 +81,12 @@ class GradientEstimator:
         return self.theta @ phi + self.bias
 
     def condition(self, phi: np.ndarray) -> float:
-        """The left side of eq. 17 for this step: ``λ_k φᵀφ + γ`` (must be < 2)."""
+        """The left side of eq. 17 for this step (must be < 2): ``(λ φᵀφ + γ)/(1 + φᵀφ)``
+        normalised, ``λ φᵀφ + γ`` raw."""
         pp = float(phi @ phi)
-        gain = self.lam / (1.0 + pp) if self.normalize else self.lam
-        return gain * pp + self.bias_gain
+        if self.normalize:
+            return (self.lam * pp + self.bias_gain) / (1.0 + pp)
+        return self.lam * pp + self.bias_gain
 
     def update(self, phi: np.ndarray, y: np.ndarray) -> np.ndarray:
         """One step of the law with regressor ``φ(k)`` and measurement ``y(k+1)``.
@@ -105,7 +109,7 @@ class GradientEstimator:
                 self.projections += 1
         if self.bias_gain:
             b = self.bias
-            b += self.bias_gain * err
+            b += (self.bias_gain / (1.0 + pp) if self.normalize else self.bias_gain) * err
             np.minimum(b, self.bias_bound, out=b)
             np.maximum(b, self._bias_lo, out=b)
         return err

@@ -27,6 +27,7 @@ One control step at time ``t`` with measured state ``x``:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import asdict, dataclass
 
@@ -73,13 +74,15 @@ class MPCSettings:
     tube : bool
         Tighten constraints by the tube of the error dynamics (APRMPC) or not (MPC).
     w_bound : float or array_like
-        Half-widths of the torque disturbance set W the tube absorbs [N·m]; a scalar
-        is a fraction of each torque limit when ``w_relative``.
+        Half-widths of the torque disturbance set W [N·m]; a scalar is a fraction of each
+        torque limit when ``w_relative``. With adaptation the tube absorbs ``W ⊕ W`` (the
+        one-step error of the adapted model, ``w`` minus a bias learnt from past ``w``).
     w_relative : bool
         Read a scalar ``w_bound`` as a fraction of the torque limits.
     feedback : {"velocity", "lqr"}
-        Ancillary gain ``K_f``: the paper's velocity-only ``[0 | -diag(J_i ω_f)]`` or the
-        LQR gain of the terminal weight.
+        Ancillary gain ``K_f``: the paper's velocity-only ``[0 | -diag(J_i ω_f)]`` with the
+        effective inertias ``J_i = 1/(M⁻¹)_ii`` at the reference's start, or the LQR gain
+        of the terminal weight.
     kf_bandwidth : float
         ``ω_f`` of the velocity-only gain [rad/s].
     terminal_constraint : bool
@@ -105,7 +108,7 @@ class MPCSettings:
     x_scale_v: float = 0.1
     u_scale: float = 0.1
     tube: bool = True
-    w_bound: float | np.ndarray = 0.02
+    w_bound: float | np.ndarray = 0.01
     w_relative: bool = True
     feedback: str = "velocity"
     kf_bandwidth: float = 20.0
@@ -129,6 +132,9 @@ class MPCSettings:
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be > 0, got {val}")
+        wb = np.asarray(self.w_bound, dtype=float)
+        if not (np.all(np.isfinite(wb)) and np.all(wb >= 0)):
+            raise ValueError(f"w_bound must be finite and >= 0, got {self.w_bound}")
         if not 0 < self.terminal_input_share <= 1:
             raise ValueError("terminal_input_share must be in (0, 1]")
 
@@ -152,7 +158,7 @@ class RobustAdaptiveMPC(Controller):
     def __init__(self, robot, reference, Ts=0.01, settings: MPCSettings | None = None,
                  **overrides):
         super().__init__(robot, reference, Ts)
-        s = settings or MPCSettings()
+        s = dataclasses.replace(settings) if settings is not None else MPCSettings()
         for key, val in overrides.items():
             if not hasattr(s, key):
                 raise TypeError(f"unknown MPC setting {key!r}")
@@ -195,13 +201,24 @@ class RobustAdaptiveMPC(Controller):
         if s.feedback == "lqr":
             K_f = K_lqr
         else:
-            J = np.diag(self.robot.mass_matrix(Xr[0, :n]))
+            # effective inertia 1/(M^-1)_ii: with M_ii the coupled arm's velocity loop
+            # (eigenvalues of M^-1 diag(M) up to ~7 on the paper's arm) went unstable
+            J = 1.0 / np.diag(np.linalg.inv(self.robot.mass_matrix(Xr[0, :n])))
             K_f = np.hstack([np.zeros((n, n)), -np.diag(J * s.kf_bandwidth)])
+            rho = float(np.max(np.abs(np.linalg.eigvals((A + B @ K_f)[n:, n:]))))
+            if rho >= 1.0:
+                raise ValueError(
+                    f"the velocity-only ancillary gain is unstable (spectral radius {rho:.3f} "
+                    f"of its velocity loop): lower kf_bandwidth ({s.kf_bandwidth} rad/s) or Ts "
+                    f"({self.Ts} s), or use feedback='lqr'")
         self.K_f, self.K_lqr, self.H = K_f, K_lqr, H
         self.qp.set_terminal_weight(H)
         # tube tightening
         if s.tube:
-            xt, ut = tube_halfwidths(A + B @ K_f, B, self.w_bar, K_f, Np)
+            # With adaptation the model's one-step error is w minus a bias learnt from past
+            # w, so for w in W it lies in W ⊕ W: the tube absorbs twice the half-widths.
+            w_tube = self.w_bar * (2.0 if s.adaptive else 1.0)
+            xt, ut = tube_halfwidths(A + B @ K_f, B, w_tube, K_f, Np)
         else:
             xt, ut = np.zeros((Np + 1, nx)), np.zeros((Np + 1, n))
         self.x_tight, self.u_tight = xt, ut
@@ -273,7 +290,7 @@ class RobustAdaptiveMPC(Controller):
         t3 = clock()
         A, B, d0 = self.zoh(A_l, B_l, c)
         t4 = clock()
-        D = Xr[1:] - Xr[:-1] @ A.T - Uff @ B.T - d0  # affine term of each stage
+        D = Xr[:-1] @ A.T + Uff @ B.T + d0 - Xr[1:]  # affine term of each stage
         # one-step nominal prediction of e(k+1) without du (for the next estimator update)
         pred_free = A @ e0 + D[0]
         B_nom = B

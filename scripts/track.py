@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-record", action="store_true", help="do not write the run record")
     p.add_argument("--replay", action="store_true",
                    help="replay the run in meshcat (browser) after it finishes")
+    p.error = fail  # one-line reason, no usage dump
     return p
 
 

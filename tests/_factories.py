@@ -66,8 +66,9 @@ def mpc_weights(robot: aprmpc.RobotModel, settings: aprmpc.MPCSettings | None = 
 
 
 def velocity_gain(robot: aprmpc.RobotModel, bandwidth: float, t0: float = 0.0) -> np.ndarray:
-    """The paper's velocity-only ancillary gain ``[0 | -diag(J_i ω_f)]`` at ``q_r(t0)``."""
+    """The paper's velocity-only ancillary gain ``[0 | -diag(J_i ω_f)]`` at ``q_r(t0)``, with
+    the effective inertias ``J_i = 1/(M⁻¹)_ii``."""
     q = aprmpc.default_reference(robot)(t0)[0]
-    J = np.diag(robot.mass_matrix(q))
+    J = 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(q)))
     n = robot.nv
     return np.hstack([np.zeros((n, n)), -np.diag(J * bandwidth)])

@@ -10,11 +10,6 @@ from _factories import closed_loop, reference_start_model
 from aprmpc import GradientEstimator, NonFiniteError
 from aprmpc.exceptions import DimensionError
 
-JOINT_LAW_BUG = (
-    "the bias step γ e is not normalised like the Θ step λ e φᵀ/(1+φᵀφ), so the joint law "
-    "diverges when |φ| varies, even for λ < 1, γ <= 1 (documented as satisfying eq. 17)"
-)
-
 
 @pytest.fixture(scope="module")
 def run_data(three_link):
@@ -110,7 +105,6 @@ def test_normalised_law_converges_on_a_linear_system():
     np.testing.assert_allclose(est.bias, d, atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=JOINT_LAW_BUG)
 @pytest.mark.parametrize("lam, gamma", [(0.5, 0.5), (0.9, 1.0)])
 def test_joint_law_converges_for_a_regressor_of_varying_size(lam, gamma):
     """For λ < 1, γ <= 1 (the range the module documents as satisfying eq. 17's analogue)

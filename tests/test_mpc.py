@@ -27,11 +27,6 @@ from aprmpc.mpc import QP_FALLBACK, QP_OK, QP_RELAXED
 from aprmpc.scenarios import Scenario, disturbance_bound, peer_disturbance
 from aprmpc.tube import tube_halfwidths
 
-D_SIGN_BUG = (
-    "mpc.py builds the affine term with the wrong sign: D = x_r(j+1) - A x_r(j) - B u_ff(j) - d "
-    "where e(j+1) = A e(j) + B du(j) + D needs D = A x_r(j) + B u_ff(j) + d - x_r(j+1)"
-)
-
 
 @pytest.fixture(scope="module")
 def ref(three_link):
@@ -74,16 +69,12 @@ def test_weight_of_the_wrong_length_raises_dimension_error(three_link, ref):
         LinearMPC(three_link, ref, q_weight=[1.0, 2.0])
 
 
-@pytest.mark.xfail(strict=True, reason="MPCSettings.validate() does not check w_bound: a "
-                   "negative bound loosens the constraints instead of tightening them")
 def test_negative_disturbance_bound_is_refused(three_link, ref):
     """A negative w_bound raises ValueError naming w_bound (it would widen X and U)."""
     with pytest.raises(ValueError, match="w_bound"):
         APRMPC(three_link, ref, w_bound=-0.01)
 
 
-@pytest.mark.xfail(strict=True, reason="validate() accepts lam in (0, 2) and bias_gain in "
-                   "[0, 1], but the estimator's λ_k φᵀφ + γ then reaches λ + γ > 2 (eq. 17 fails)")
 def test_accepted_gains_keep_eq17(three_link, ref):
     """Gains the MPC accepts keep eq. 17 (condition < 2) for any regressor: (λ, γ) =
     (1.5, 0.9) is either refused with a ValueError naming lam or its law satisfies it."""
@@ -95,8 +86,6 @@ def test_accepted_gains_keep_eq17(three_link, ref):
     assert ctrl.estimator.condition(np.full(three_link.nx + three_link.nv, 100.0)) < 2
 
 
-@pytest.mark.xfail(strict=True, reason="RobustAdaptiveMPC.__init__ applies the overrides "
-                   "with setattr on the caller's MPCSettings object")
 def test_constructor_leaves_the_callers_settings_alone(three_link, ref):
     """Building an MPC from an MPCSettings object does not modify that object, so it can
     be reused: a LinearMPC built from it must not turn a later APRMPC non-adaptive."""
@@ -126,17 +115,17 @@ def test_aprmpc_tube_grows_from_zero(three_link, ref):
 
 
 def test_tube_matches_an_independent_computation(three_link, ref):
-    """x_tight/u_tight are the tube of A + B K_f for W = w_bar, with (A, B) the ZOH model
-    at the reference's start computed independently."""
+    """x_tight/u_tight are the tube of A + B K_f for W ⊕ W (adaptive: w minus a bias learnt
+    from past w), with (A, B) the ZOH model at the reference's start computed independently."""
     apr = APRMPC(three_link, ref)
     A, B = reference_start_model(three_link)
-    xt, ut = tube_halfwidths(A + B @ apr.K_f, B, apr.w_bar, apr.K_f, apr.Np)
+    xt, ut = tube_halfwidths(A + B @ apr.K_f, B, 2.0 * apr.w_bar, apr.K_f, apr.Np)
     np.testing.assert_allclose(apr.x_tight, xt, rtol=1e-8, atol=1e-14)
     np.testing.assert_allclose(apr.u_tight, ut, rtol=1e-8, atol=1e-10)
 
 
 def test_ancillary_gain_is_the_papers_velocity_gain(three_link, ref):
-    """K_f = [0 | -diag(J_i ω_f)] with J_i = M_ii(q_r(0)) and ω_f = kf_bandwidth."""
+    """K_f = [0 | -diag(J_i ω_f)] with J_i = 1/(M⁻¹(q_r(0)))_ii and ω_f = kf_bandwidth."""
     apr = APRMPC(three_link, ref, kf_bandwidth=15.0)
     np.testing.assert_allclose(apr.K_f, velocity_gain(three_link, 15.0), rtol=1e-12)
 
@@ -160,9 +149,6 @@ def test_too_large_disturbance_set_is_refused(three_link, ref):
         APRMPC(three_link, ref, w_bound=0.5)
 
 
-@pytest.mark.xfail(strict=True, reason="the velocity-only K_f = -diag(M_ii) ω_f ignores the "
-                   "joint coupling (eig(M⁻¹ diag M) ≈ 7 on this arm): A + B K_f is unstable "
-                   "once 7 Ts ω_f > 2, the tube diverges and reset() raises")
 @pytest.mark.parametrize("Ts", [0.015, 0.02])
 def test_default_aprmpc_builds_at_a_coarser_sampling_time(three_link, ref, Ts):
     """APRMPC with the default settings builds at Ts = 15-20 ms with a bounded tube
@@ -189,7 +175,6 @@ def test_counters_match_the_recorded_statuses(three_link):
     assert np.all(rec.qp_iter[rec.qp_status != QP_FALLBACK] > 0)
 
 
-@pytest.mark.xfail(strict=True, reason=D_SIGN_BUG)
 def test_nominal_one_step_prediction_is_exact_on_the_nominal_plant(three_link):
     """On the nominal plant the MPC's nominal one-step prediction (linearisation + ZOH +
     affine term) misses the next error by < 1e-5 in the tail, a tenth of the state's
@@ -202,7 +187,6 @@ def test_nominal_one_step_prediction_is_exact_on_the_nominal_plant(three_link):
     assert pen < 0.1 * np.median(error)
 
 
-@pytest.mark.xfail(strict=True, reason=D_SIGN_BUG)
 def test_predicted_next_state_matches_the_plant(three_link):
     """The first state of the MPC's predicted trajectory, x(k+1|k), matches the nominal
     plant's next state to 1e-5 in the tail."""
@@ -260,7 +244,7 @@ def _inside_w(robot, w_bar):
 def test_disturbance_inside_w_keeps_inputs_and_states_admissible(three_link, ref):
     """With an additive disturbance inside W, APRMPC's torques stay within ±tau_max, the
     positions within the joint limits and the speeds within the velocity limits."""
-    ctrl = APRMPC(three_link, ref)
+    ctrl = APRMPC(three_link, ref, w_bound=0.02)
     cfg, bound = _inside_w(three_link, ctrl.w_bar)
     rec = run_plant(ctrl, cfg)
     assert np.all(np.abs(rec.disturbance) <= bound + 1e-12)
@@ -287,9 +271,6 @@ def test_active_velocity_limit_is_respected_by_the_mpc_only(three_link, ref):
     assert np.any(np.abs(ctc.x_true[:, 3:]) > limit + 0.1)
 
 
-@pytest.mark.xfail(strict=True, reason="the tube covers w in W, but the adapted model's one-step "
-                   "error is w - (bias estimate learnt from past w), up to 2 w_bar: an active "
-                   "limit is exceeded by 1e-2 to 6e-2 rad/s under a random torque inside W")
 def test_active_velocity_limit_holds_under_a_disturbance_inside_w(three_link, ref):
     """With a random torque inside W (95 % of w_bar, uniform per sample; three seeds) and
     the velocity limit cut to 20 %, APRMPC keeps every speed within the limit (the tube's

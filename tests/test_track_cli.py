@@ -112,8 +112,6 @@ BAD_OPTIONS = {
     "lambda out of range": (("--lam", "5"), "--lam"),
     "horizon for a PID": (("--controller", "pid", "--Np", "5"), "--Np"),
 }
-ARGPARSE_USAGE = ("argparse prints its multi-line usage before the error; recommended fix: "
-                  "override ArgumentParser.error to call fail(message)")
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +143,7 @@ def test_bad_option_is_refused_with_its_reason(bad_runs, case):
 
 
 @pytest.mark.parametrize("case", [
-    pytest.param(k, marks=pytest.mark.xfail(strict=True, reason=ARGPARSE_USAGE))
+    pytest.param(k)
     if k == "unknown controller" else k for k in BAD_OPTIONS])
 def test_bad_option_reason_is_one_line(bad_runs, case):
     """The reason for refusing a bad option is a single line on stderr."""

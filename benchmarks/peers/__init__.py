@@ -86,12 +86,33 @@ def aba(robot, q, v, tau) -> np.ndarray:
     return np.array(pin.aba(robot.model, robot.model.createData(), q, v, tau))
 
 
-def check_linear_model(robot, linearize, n: int = 20, seed: int = 1) -> dict:
+def rk4_aba(robot, x, u, Ts: float, substeps: int = 10) -> np.ndarray:
+    """``x`` integrated over ``Ts`` under constant ``u`` by RK4 on ``pinocchio.aba``."""
+    n = robot.nv
+    h = Ts / substeps
+
+    def f(z):
+        return np.concatenate([z[n:], aba(robot, z[:n], z[n:], u)])
+
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def check_linear_model(robot, linearize, discretize=None, Ts: float = 0.01, n: int = 20,
+                       seed: int = 1, reference=None) -> dict:
     """Check a peer's continuous-time linearisation ``linearize(q, v, tau) -> (A_l, B_l)``
-    against central finite differences of ``pinocchio.aba`` (gravity included), and its
-    affine part ``f(x0, u0) = A_l x0 + B_l u0 + c`` against ``aba`` itself."""
+    against central finite differences of ``pinocchio.aba`` (gravity included) and, with
+    ``discretize(A_l, B_l, c) -> (A, B, d)`` and a ``reference``, the discrete model's
+    one-step prediction from points of the reference (with the inverse-dynamics torque)
+    against RK4 on ``pinocchio.aba`` (its only error is the curvature of the dynamics over
+    one sample)."""
     nv = robot.nv
-    worst_rel, worst_f = 0.0, 0.0
+    worst_rel, worst_step = 0.0, 0.0
     for q, v, tau in random_states(robot, n, seed):
         A_l, B_l = (np.array(m) for m in linearize(q, v, tau))
         h = 1e-6
@@ -106,12 +127,22 @@ def check_linear_model(robot, linearize, n: int = 20, seed: int = 1) -> dict:
         ours = np.hstack([A_l[nv:], B_l[nv:]])
         rel = np.max(np.abs(ours - J)) / max(np.max(np.abs(J)), 1e-12)
         worst_rel = max(worst_rel, float(rel))
-        a0 = aba(robot, q, v, tau)
-        x0 = np.concatenate([q, v])
-        c = np.concatenate([v, a0]) - A_l @ x0 - B_l @ tau
-        f = A_l @ x0 + B_l @ tau + c
-        worst_f = max(worst_f, float(np.max(np.abs(f - np.concatenate([v, a0])))))
-    ok = worst_rel < 1e-5
-    return {"ok": ok, "what": f"ABA derivatives vs central differences of pinocchio.aba at "
-            f"{n} random states (gravity included)", "max_rel_error": worst_rel,
-            "max_affine_error": worst_f}
+    if discretize is not None and reference is not None:
+        data = robot.model.createData()
+        for t in np.random.default_rng(seed).uniform(0.0, 10.0, n):
+            q, v, a = reference(t)
+            tau = np.array(pin.rnea(robot.model, data, q, v, a))
+            A_l, B_l = (np.array(m) for m in linearize(q, v, tau))
+            x0 = np.concatenate([q, v])
+            c = np.concatenate([v, aba(robot, q, v, tau)]) - A_l @ x0 - B_l @ tau
+            A, B, d = discretize(A_l, B_l, c)
+            x1 = A @ x0 + B @ tau + d
+            worst_step = max(worst_step, float(np.max(np.abs(x1 - rk4_aba(robot, x0, tau, Ts)))))
+    out = {"ok": worst_rel < 1e-5, "what": f"linearisation (pinocchio.computeABADerivatives) "
+           f"vs central differences of pinocchio.aba at {n} random states (q, v, tau within "
+           f"limits, gravity included)", "max_rel_error": worst_rel}
+    if discretize is not None and reference is not None:
+        out["max_one_step_error_vs_rk4_aba"] = worst_step
+        out["what"] += ("; ZOH one-step prediction vs RK4 of pinocchio.aba over Ts from "
+                        f"{n} points of the reference (reported, not a pass criterion)")
+    return out

@@ -121,9 +121,11 @@ def build(robot, reference, task: Task) -> QpmpcPeer:
     return QpmpcPeer(robot, reference, task)
 
 
-def check(robot) -> dict:
+def check(robot, reference=None) -> dict:
     """qpmpc takes the matrices it is given: check the linearisation they come from."""
-    return check_linear_model(robot, lambda q, v, tau: robot.linearize(q, v, tau))
+    zoh = ZOHDiscretizer(robot.nx, robot.nv, Task.Ts)
+    return check_linear_model(robot, lambda q, v, tau: robot.linearize(q, v, tau),
+                              lambda A_l, B_l, c: zoh(A_l, B_l, c), reference=reference)
 
 
 def versions() -> dict:
