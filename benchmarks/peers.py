@@ -72,9 +72,10 @@ for _p in (str(ROOT), str(HERE)):
     if _p not in sys.path:
         sys.path.insert(0, _p)
 
+from peers import Task  # noqa: E402
+
 import aprmpc  # noqa: E402
 from aprmpc import metrics  # noqa: E402
-from peers import Task  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 DURATION = 10.0

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-
 import pinocchio as pin
 
 from . import aba, random_states
@@ -159,7 +158,8 @@ def check(robot, n: int = 200, seed: int = 0) -> dict:
     g_ref = aba(robot, q0, q0, q0)
     return {"ok": worst_rel < 1e-9 and worst_inv < 1e-9,
             "what": f"CasADi models vs Pinocchio: Lagrangian forward dynamics vs pinocchio.aba, "
-            f"Newton-Euler inverse dynamics vs pinocchio.rnea, at {n} random states each (q, v, tau within limits, gravity included)",
+            f"Newton-Euler inverse dynamics vs pinocchio.rnea, at {n} random states each "
+            "(q, v, tau within limits, gravity included)",
             "max_abs_error": worst_abs, "max_rel_error": worst_rel,
             "max_rel_error_inverse": worst_inv,
             "free_fall_at_q0": {"casadi": g_ours.tolist(), "pinocchio": g_ref.tolist()}}

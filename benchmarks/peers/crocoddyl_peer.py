@@ -9,18 +9,21 @@ residual ``u − u_ff(t + jTs)`` with weight ``w_u``;
 Crocoddyl integrates the running cost over ``Ts`` (× Ts), so the terminal node's state
 weights are ``Ts (w_q, w_v)``: one more stage. Torque limits: the nodes' ``u_lb, u_ub``
 for Box-FDDP, control-bound constraints for CSQP. Every step updates the references,
-sets ``x0`` and warm starts from the previous solution shifted by one node.
+sets ``x0`` and warm starts from the previous solution shifted by one node. At most
+``MAXITER`` iterations per step; the problem runs on ``NTHREADS`` OpenMP threads.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+
 from aprmpc.controller import Controller
 
 from . import RefHorizon, Task, aba, random_states
 
 MAXITER = 10  # per control step; the solvers stop earlier on their own criteria
+NTHREADS = 1
 
 
 def _rk4(robot, x, u, dt):
@@ -102,6 +105,10 @@ class CrocoddylPeer(Controller):
         terminal = self._integrate(crocoddyl, dam_t, 0.0)
         self._x_res.append(rx)
         self.problem = crocoddyl.ShootingProblem(np.zeros(2 * n), running, terminal)
+        # Crocoddyl's OpenMP default is one thread per core (2 here): on 10 small nodes and a
+        # shared 2-core machine that made the step 5-20x slower (median and p99), see
+        # docs/BENCHMARKS.md, so the problem is evaluated on one thread
+        self.problem.nthreads = NTHREADS
         if solver == "csqp":
             import mim_solvers
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+
 from aprmpc.controller import Controller
 
 from . import RefHorizon, Task
@@ -106,7 +107,7 @@ class DoMPCPeer(Controller):
         mpc = self.mpc
         mpc.reset_history()
         mpc.t0 = t0
-        q_r, v_r, _ = self.reference(t0)
+        q_r = self.reference(t0)[0]
         mpc.x0 = np.concatenate([q_r, np.zeros(self.nv)])
         mpc.set_initial_guess()
         self.solver_failures = 0

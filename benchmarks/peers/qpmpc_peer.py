@@ -21,6 +21,7 @@ inequalities. Every step builds the problem, solves it through qpmpc's public AP
 from __future__ import annotations
 
 import numpy as np
+
 from aprmpc.controller import Controller
 from aprmpc.discretize import ZOHDiscretizer
 

@@ -16,6 +16,7 @@ descriptor 1 at /dev/null while it runs.)
 from __future__ import annotations
 
 import numpy as np
+
 from aprmpc.controller import Controller
 from aprmpc.discretize import ZOHDiscretizer
 
