@@ -81,6 +81,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 DURATION = 10.0
 TAIL = 5.0  # the last 5 s
 WARMUP = 20  # steps dropped from the step-time statistics
+TIE = 0.10  # step-time medians this close (relative) are called a tie in the verdict
 SCENARIOS = ("nominal", "peer_task")
 
 #: key, label, module, keyword arguments of build() and check()
@@ -283,6 +284,10 @@ def verdicts(entries: list[dict], scenario: str) -> dict:
     slower = [e["key"] for e in peers if e["runs"][scenario]["step_us"]["median"] <= med]
     out["aprmpc_median_us"] = med
     out["peers_faster_than_aprmpc"] = slower
+    # on a shared machine a few per cent is noise: name the peers that close
+    out["peers_within_10_percent"] = [
+        e["key"] for e in peers
+        if abs(e["runs"][scenario]["step_us"]["median"] / med - 1.0) < TIE]
     out["aprmpc_faster_than_every_peer"] = not slower
     if lin and "rmse" in lin:
         out["qpmpc_rmse"], out["qpmpc_rmse_tail"] = lin["rmse"], lin["rmse_tail"]
@@ -378,6 +383,9 @@ def verdict_text(v: dict) -> str:
          f"that ran: **{'yes' if v['aprmpc_faster_than_every_peer'] else 'no'}**")
     if v["peers_faster_than_aprmpc"]:
         s += f" (faster than APRMPC: {', '.join(v['peers_faster_than_aprmpc'])})"
+    if v.get("peers_within_10_percent"):
+        s += (f" (within ±{TIE:.0%} of APRMPC's median, i.e. a tie on this machine: "
+              f"{', '.join(v['peers_within_10_percent'])})")
     if "qpmpc_rmse_tail" in v:
         s += (f"; APRMPC RMSE whole/tail {v['aprmpc_rmse']:.2e}/{v['aprmpc_rmse_tail']:.2e} vs "
               f"qpmpc's {v['qpmpc_rmse']:.2e}/{v['qpmpc_rmse_tail']:.2e}: no worse (tail): "
