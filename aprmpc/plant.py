@@ -187,8 +187,12 @@ class Plant:
         return tau
 
     def _f(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        if self._has_friction or self.config.disturbance is not None:
-            tau = tau + self.external_torque(t, q, v)
+        # hot path of the integrator: the disturbance's shape was checked at the sample start
+        dist = self.config.disturbance
+        if dist is not None:
+            tau = tau + dist(t, q, v)
+        if self._has_friction:
+            tau = tau - self._viscous * v - self._coulomb * np.tanh(v / self.config.coulomb_eps)
         return pin.aba(self.model, self.data, q, v, tau)
 
     def step(self, tau: np.ndarray, Ts: float) -> np.ndarray:

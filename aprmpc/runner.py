@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import logging
-import platform
 import time
-from importlib import metadata
 
 import numpy as np
 
@@ -15,19 +13,9 @@ from .controller import Controller
 from .plant import Plant
 from .record import RunRecord
 from .robot import RobotModel
+from .system_info import package_versions
 
 logger = logging.getLogger(__name__)
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages a run depends on."""
-    out = {"python": platform.python_version()}
-    for dist in ("aprmpc", "pin", "proxsuite", "numpy", "scipy", "example-robot-data"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 def constraint_violations(record: RunRecord, robot: RobotModel, tol: float = 1e-9) -> dict:

@@ -37,23 +37,13 @@ import proxsuite  # noqa: E402
 
 import aprmpc  # noqa: E402
 from aprmpc.discretize import ZOHDiscretizer  # noqa: E402
+from aprmpc.system_info import cpu_model  # noqa: E402
 
 ROBOTS = ("three_link", "ur5", "panda")
 TS = 0.01
 T_SIM = 10.0
 TARGET_MODEL_US = 50.0
 TARGET_SIM_S = 1.0
-
-
-def cpu_model() -> str:
-    """The CPU model name from /proc/cpuinfo (or the platform's processor string)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def header() -> dict[str, str]:

@@ -61,7 +61,6 @@ import subprocess  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 import warnings  # noqa: E402
-from importlib import metadata  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -76,6 +75,7 @@ from peers import Task  # noqa: E402
 
 import aprmpc  # noqa: E402
 from aprmpc import metrics  # noqa: E402
+from aprmpc.system_info import cpu_model, dist_version  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 DURATION = 10.0
@@ -109,23 +109,6 @@ PEER_PACKAGES = ("qpmpc", "qpsolvers", "tinympc", "do-mpc", "casadi", "crocoddyl
 
 
 # ----------------------------------------------------------------------------- header
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _version(dist: str) -> str:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
 def header() -> dict:
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
@@ -142,7 +125,7 @@ def header() -> dict:
         "venv": sys.prefix,
         "blas_threads": _THREADS if _THREADS != "0" else "library default",
         "git_commit": commit,
-        "versions": {d: _version(d) for d in PEER_PACKAGES},
+        "versions": {d: dist_version(d) for d in PEER_PACKAGES},
     }
 
 

@@ -67,7 +67,6 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
 import time  # noqa: E402
-from importlib import metadata  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -80,6 +79,7 @@ import proxsuite  # noqa: E402
 
 import aprmpc  # noqa: E402
 from aprmpc.mpc import RobustAdaptiveMPC  # noqa: E402
+from aprmpc.system_info import cpu_model, dist_version  # noqa: E402
 
 SOLVED = proxsuite.proxqp.PROXQP_SOLVED
 
@@ -108,24 +108,6 @@ TARGET_SLOPE = 1.0
 
 
 # ----------------------------------------------------------------------------- header
-def cpu_model() -> str:
-    """The CPU model name from /proc/cpuinfo (or the platform's processor string)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _version(dist: str) -> str:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
 def _git(*args: str) -> str:
     """Output of a read-only git command in the checkout ('' when git is unavailable)."""
     try:
@@ -146,10 +128,10 @@ def header() -> dict:
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "python": platform.python_version(),
         "aprmpc": aprmpc.__version__,
-        "pin": _version("pin"),
-        "proxsuite": getattr(proxsuite, "__version__", _version("proxsuite")),
+        "pin": dist_version("pin"),
+        "proxsuite": getattr(proxsuite, "__version__", dist_version("proxsuite")),
         "numpy": np.__version__,
-        "scipy": _version("scipy"),
+        "scipy": dist_version("scipy"),
         "blas_threads": _THREADS if _THREADS != "0" else "library default",
         "git_commit": _git("rev-parse", "--short", "HEAD"),
         "aprmpc_tree_modified": bool(dirty),

@@ -1,0 +1,34 @@
+"""What a run or a benchmark ran on: CPU model and package versions."""
+
+from __future__ import annotations
+
+import platform
+from importlib import metadata
+from pathlib import Path
+
+
+def cpu_model() -> str:
+    """The CPU model name from /proc/cpuinfo (or the platform's processor string)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def dist_version(dist: str) -> str:
+    """Installed version of distribution ``dist``, or ``"not installed"``."""
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a run depends on."""
+    out = {"python": platform.python_version()}
+    for dist in ("aprmpc", "pin", "proxsuite", "numpy", "scipy", "example-robot-data"):
+        out[dist] = dist_version(dist)
+    return out
