@@ -44,20 +44,9 @@ from __future__ import annotations
 import os
 import sys
 
+import _blas  # first: sets the BLAS threads before numpy is imported
 
-def _blas_threads(argv: list[str]) -> str:
-    for i, arg in enumerate(argv):
-        if arg == "--blas-threads" and i + 1 < len(argv):
-            return argv[i + 1]
-        if arg.startswith("--blas-threads="):
-            return arg.split("=", 1)[1]
-    return "1"
-
-
-_THREADS = _blas_threads(sys.argv[1:])
-if _THREADS != "0":
-    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[_var] = _THREADS
+_THREADS = _blas.THREADS
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
