@@ -32,3 +32,17 @@ def package_versions() -> dict[str, str]:
     for dist in ("aprmpc", "pin", "proxsuite", "numpy", "scipy", "example-robot-data"):
         out[dist] = dist_version(dist)
     return out
+
+
+def machine() -> dict:
+    """Date, CPU model, core count, load average and Python version, for a report header."""
+    import datetime
+    import os
+
+    return {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        "python": platform.python_version(),
+    }

@@ -42,10 +42,8 @@ _THREADS = _blas.THREADS
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
-import datetime as _dt  # noqa: E402
 import importlib  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import subprocess  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
@@ -64,7 +62,7 @@ from peers import Task  # noqa: E402
 
 import aprmpc  # noqa: E402
 from aprmpc import metrics  # noqa: E402
-from aprmpc.system_info import cpu_model, dist_version  # noqa: E402
+from aprmpc.system_info import dist_version, machine  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 DURATION = 10.0
@@ -106,11 +104,7 @@ def header() -> dict:
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return {
-        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "load_average": [round(x, 2) for x in os.getloadavg()],
-        "python": platform.python_version(),
+        **machine(),
         "venv": sys.prefix,
         "blas_threads": _THREADS if _THREADS != "0" else "library default",
         "git_commit": commit,

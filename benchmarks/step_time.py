@@ -41,7 +41,6 @@ Examples::
 
 from __future__ import annotations
 
-import os
 import sys
 
 import _blas  # first: sets the BLAS threads before numpy is imported
@@ -49,11 +48,9 @@ import _blas  # first: sets the BLAS threads before numpy is imported
 _THREADS = _blas.THREADS
 
 import argparse  # noqa: E402
-import datetime as _dt  # noqa: E402
 import gc  # noqa: E402
 import inspect  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import subprocess  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -68,7 +65,7 @@ import proxsuite  # noqa: E402
 
 import aprmpc  # noqa: E402
 from aprmpc.mpc import RobustAdaptiveMPC  # noqa: E402
-from aprmpc.system_info import cpu_model, dist_version  # noqa: E402
+from aprmpc.system_info import dist_version, machine  # noqa: E402
 
 SOLVED = proxsuite.proxqp.PROXQP_SOLVED
 
@@ -111,11 +108,7 @@ def header() -> dict:
     """Machine, date and package versions of this run."""
     dirty = _git("status", "--porcelain", "--", "aprmpc")
     return {
-        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "load_average": [round(x, 2) for x in os.getloadavg()],
-        "python": platform.python_version(),
+        **machine(),
         "aprmpc": aprmpc.__version__,
         "pin": dist_version("pin"),
         "proxsuite": getattr(proxsuite, "__version__", dist_version("proxsuite")),
