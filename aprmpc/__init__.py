@@ -4,10 +4,12 @@ Pinocchio gives the rigid-body dynamics and their analytic derivatives, ProxQP s
 the MPC's quadratic programs. See ``docs/ARCHITECTURE.md`` for the data flow.
 """
 
-from .computed_torque import ComputedTorque
-from .controller import Controller, StepInfo
-from .discretize import ZOHDiscretizer, discretize, expm
-from .estimator import GradientEstimator
+from .control.computed_torque import ComputedTorque
+from .control.controller import Controller, StepInfo
+from .control.estimator import GradientEstimator
+from .control.factory import CONTROLLERS, make_controller
+from .control.mpc import APRMPC, LinearMPC, MPCSettings, RobustAdaptiveMPC
+from .control.pid import PID, FairPID
 from .exceptions import (
     AprmpcError,
     DimensionError,
@@ -17,13 +19,8 @@ from .exceptions import (
     RobotNotFound,
     UnsupportedRobot,
 )
-from .factory import CONTROLLERS, make_controller
-from .metrics import iafv, max_abs_error, rmse, rmse_per_joint
-from .mpc import APRMPC, LinearMPC, MPCSettings, RobustAdaptiveMPC
-from .pid import PID, FairPID
-from .plant import Plant, PlantConfig
-from .record import RunRecord, load_record, save_record
-from .reference import (
+from .model.discretize import ZOHDiscretizer, discretize, expm
+from .model.reference import (
     Constant,
     MinimumJerk,
     MultiSine,
@@ -32,9 +29,12 @@ from .reference import (
     as_reference,
     default_reference,
 )
-from .robot import KNOWN_ROBOTS, RobotModel, load_robot
-from .runner import run
-from .scenarios import SCENARIOS, Scenario, make_scenario
+from .model.robot import KNOWN_ROBOTS, RobotModel, load_robot
+from .records.record import RunRecord, load_record, save_record
+from .sim.metrics import iafv, max_abs_error, rmse, rmse_per_joint
+from .sim.plant import Plant, PlantConfig
+from .sim.runner import run
+from .sim.scenarios import SCENARIOS, Scenario, make_scenario
 
 __version__ = "0.1.0"
 

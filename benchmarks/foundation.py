@@ -36,7 +36,7 @@ import pinocchio as pin  # noqa: E402
 import proxsuite  # noqa: E402
 
 import aprmpc  # noqa: E402
-from aprmpc.discretize import ZOHDiscretizer  # noqa: E402
+from aprmpc.model.discretize import ZOHDiscretizer  # noqa: E402
 from aprmpc.system_info import cpu_model  # noqa: E402
 
 ROBOTS = ("three_link", "ur5", "panda")

@@ -61,7 +61,7 @@ for _p in (str(ROOT), str(HERE)):
 from peers import Task  # noqa: E402
 
 import aprmpc  # noqa: E402
-from aprmpc import metrics  # noqa: E402
+from aprmpc.sim import metrics  # noqa: E402
 from aprmpc.system_info import dist_version, machine  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"

@@ -64,7 +64,7 @@ if str(ROOT) not in sys.path:  # run from a checkout without relying on the edit
 import proxsuite  # noqa: E402
 
 import aprmpc  # noqa: E402
-from aprmpc.mpc import RobustAdaptiveMPC  # noqa: E402
+from aprmpc.control.mpc import RobustAdaptiveMPC  # noqa: E402
 from aprmpc.system_info import dist_version, machine  # noqa: E402
 
 SOLVED = proxsuite.proxqp.PROXQP_SOLVED

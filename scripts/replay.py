@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     serve = args.html is None and args.plot is None and not args.no_serve
 
     if args.plot is not None:
-        from aprmpc.plotting import plot_record, plot_records
+        from aprmpc.viz.plotting import plot_record, plot_records
 
         if len(records) == 1:
             plot_record(records[0], args.plot)
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if args.html is None and not serve:
         return 0
 
-    from aprmpc.viewer import Replay
+    from aprmpc.viz.viewer import Replay
 
     robot = aprmpc.load_robot(robot_names[0])
     replay = Replay(robot, records, speed=args.speed, labels=labels,

@@ -1,7 +1,8 @@
 """Reproduce the paper's experiments (Tables 2-3, Figures 4-10) side by side with the paper.
 
 Runs the three-link arm with the paper's settings (Ts = 0.01 s, Np = 10, the §5.1
-reference, PID 107/50/10) and the choices of ``aprmpc/paper.py`` for everything the paper
+reference, PID 107/50/10) and the choices of ``aprmpc/paper/experiments.py`` for everything
+the paper
 leaves open:
 
 * §5.2  APRMPC with λ ∈ {0.5, 0.1, 0.01}, no disturbance → Table 2, Figure 4
@@ -49,8 +50,8 @@ if str(ROOT) not in sys.path:  # run from a checkout without relying on the edit
     sys.path.insert(0, str(ROOT))
 
 import aprmpc  # noqa: E402
-from aprmpc import paper  # noqa: E402
-from aprmpc.record import _atomic_write  # noqa: E402
+from aprmpc.paper import experiments as paper  # noqa: E402
+from aprmpc.records.record import _atomic_write  # noqa: E402
 
 DEFAULT_OUT = Path("reproduction")
 DOCS = ROOT / "docs"
@@ -956,7 +957,7 @@ def main(argv: list[str] | None = None) -> int:
                  "grid": grid and {k: list(v) if isinstance(v, tuple) else v
                                    for k, v in grid.items()},
                  "jobs": args.jobs, "seed": args.seed, "n_runs": len(res),
-                 "versions": aprmpc.runner.package_versions(), "wall_time_s": 0.0,
+                 "versions": aprmpc.sim.runner.package_versions(), "wall_time_s": 0.0,
                  "failed_runs": failed},
         "settings": settings,
         "runs": {k: run_summary(spec_of[k], r) for k, r in sorted(res.items())},

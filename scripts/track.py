@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import aprmpc
-from aprmpc.record import _atomic_write
+from aprmpc.records.record import _atomic_write
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,12 +127,12 @@ def main(argv: list[str] | None = None) -> int:
         text = json.dumps(out, indent=2, default=float)
         _atomic_write(args.json, lambda fh: fh.write(text.encode()))
     if args.plot:
-        from aprmpc.plotting import plot_record
+        from aprmpc.viz.plotting import plot_record
 
         plot_record(record, args.plot, title=f"{robot.name} · {args.controller} · {args.scenario}")
     print_table(out, rec_path)
     if args.replay:
-        from aprmpc.viewer import Replay
+        from aprmpc.viz.viewer import Replay
 
         rp = Replay(robot, record)
         print(f"replay at {rp.serve()}  (Ctrl-C to stop)")

@@ -12,7 +12,7 @@ from functools import cache
 import numpy as np
 
 import aprmpc
-from aprmpc.runner import run
+from aprmpc.sim.runner import run
 
 TS = 0.01
 MPC_NAMES = ("aprmpc", "mpc")

@@ -1,10 +1,10 @@
-"""Tests of aprmpc.discretize: zero-order hold and the matrix exponential.
+"""Tests of aprmpc.model.discretize: zero-order hold and the matrix exponential.
 
 References: scipy.linalg.expm of the augmented matrix, and a fine-step RK4 integration
 of the continuous linear model with the input held over the sample.
 
-Note: ``aprmpc.discretize`` is the *function* (it shadows the submodule attribute), so
-the module's classes are imported with ``from aprmpc.discretize import ...``.
+Note: ``aprmpc.model.discretize`` is the *function* (it shadows the submodule attribute), so
+the module's classes are imported with ``from aprmpc.model.discretize import ...``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import scipy.linalg
 
 import aprmpc
 from aprmpc import DimensionError, NonFiniteError
-from aprmpc.discretize import ZOHDiscretizer, expm
+from aprmpc.model.discretize import ZOHDiscretizer, expm
 
 TS = 0.01
 
@@ -259,7 +259,7 @@ def test_zero_dynamics_gives_identity_and_ts_b():
 @pytest.mark.parametrize("norm", [0.0, 1e-8, 1e-3, 0.3, 0.5, 1.0, 4.0, 20.0, 100.0])
 @pytest.mark.parametrize("n", [1, 3, 12])
 def test_expm_matches_scipy(norm, n, rng):
-    """aprmpc.discretize.expm equals scipy.linalg.expm for random matrices of several norms."""
+    """discretize.expm equals scipy.linalg.expm for random matrices of several norms."""
     for _ in range(3):
         X = rng.standard_normal((n, n))
         X *= norm / np.abs(X).sum(axis=0).max()

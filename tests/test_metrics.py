@@ -1,4 +1,4 @@
-"""Tests of aprmpc.metrics against hand-computed values on small arrays."""
+"""Tests of aprmpc.sim.metrics against hand-computed values on small arrays."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from aprmpc import DimensionError, iafv, max_abs_error, rmse, rmse_per_joint
-from aprmpc.metrics import effort, summary, window_mask
+from aprmpc.sim.metrics import effort, summary, window_mask
 
 # three samples, two joints; errors e = q - q_ref = [[1, 2], [3, -4], [0, 0]]
 Q = np.array([[1.0, 2.0], [3.0, -4.0], [0.5, 0.5]])

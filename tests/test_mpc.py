@@ -22,10 +22,10 @@ from _factories import (
 
 import aprmpc
 from aprmpc import APRMPC, LinearMPC, MPCSettings, RobustAdaptiveMPC
-from aprmpc.condensed_qp import QPSettings
-from aprmpc.mpc import QP_FALLBACK, QP_OK, QP_RELAXED
-from aprmpc.scenarios import Scenario, disturbance_bound, peer_disturbance
-from aprmpc.tube import tube_halfwidths
+from aprmpc.control.condensed_qp import QPSettings
+from aprmpc.control.mpc import QP_FALLBACK, QP_OK, QP_RELAXED
+from aprmpc.control.tube import tube_halfwidths
+from aprmpc.sim.scenarios import Scenario, disturbance_bound, peer_disturbance
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of aprmpc.plant: integration, model mismatch, friction, saturation, disturbance,
+"""Tests of aprmpc.sim.plant: integration, model mismatch, friction, saturation, disturbance,
 measurement noise and argument checks."""
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from aprmpc import RunRecord
-from aprmpc.plotting import plot_record, plot_records
+from aprmpc.viz.plotting import plot_record, plot_records
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

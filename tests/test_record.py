@@ -11,7 +11,7 @@ import pytest
 
 import aprmpc
 from aprmpc import RecordError, RunRecord, load_record, save_record
-from aprmpc.record import ARRAY_FIELDS, FORMAT, FORMAT_VERSION
+from aprmpc.records.record import ARRAY_FIELDS, FORMAT, FORMAT_VERSION
 
 
 def make_record(n: int = 200, nq: int = 3, seed: int = 0) -> RunRecord:

@@ -1,4 +1,4 @@
-"""Tests of aprmpc.reference: the paper's reference, multisines, minimum-jerk moves,
+"""Tests of aprmpc.model.reference: the paper's reference, multisines, minimum-jerk moves,
 default references and wrapping of plain callables."""
 
 from __future__ import annotations

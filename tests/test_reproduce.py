@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from aprmpc import paper
-from aprmpc.condensed_qp import QPSettings
-from aprmpc.mpc import MPCSettings
+from aprmpc.control.condensed_qp import QPSettings
+from aprmpc.control.mpc import MPCSettings
+from aprmpc.paper import experiments as paper
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
@@ -193,7 +193,7 @@ def test_docs_markers_and_prose_numbers(script):
 
 
 def test_paper_settings_are_complete():
-    """Every MPC field and the QP's accuracy are written down in aprmpc/paper.py."""
+    """Every MPC field and the QP's accuracy are written down in aprmpc/paper/experiments.py."""
     mpc_fields = {f.name for f in dataclasses.fields(MPCSettings)} - {"adaptive", "tube", "qp"}
     assert mpc_fields == set(paper.MPC_OPTIONS)
     # the solver's accuracy is chosen; its exact speed-ups follow the library's defaults

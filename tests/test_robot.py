@@ -1,4 +1,4 @@
-"""Tests of aprmpc.robot: loading, the rigid-body dynamics and their linearisation.
+"""Tests of aprmpc.model.robot: loading, the rigid-body dynamics and their linearisation.
 
 The dynamic identities are checked on all three arms at random states within the joint
 limits; the three-link arm is also checked against an independent Lagrangian derivation

@@ -10,9 +10,9 @@ import pytest
 from _factories import TS, closed_loop, run_plant
 
 import aprmpc
-from aprmpc import metrics
-from aprmpc.record import ARRAY_FIELDS
-from aprmpc.runner import constraint_violations, record_metrics, run
+from aprmpc.records.record import ARRAY_FIELDS
+from aprmpc.sim import metrics
+from aprmpc.sim.runner import constraint_violations, record_metrics, run
 
 
 class _FailingController(aprmpc.ComputedTorque):
@@ -117,7 +117,7 @@ def test_record_rows_are_consistent(three_link):
 
 
 def test_metrics_agree_with_the_metrics_module(three_link):
-    """The record's metrics are aprmpc.metrics on its arrays (whole run and second half),
+    """The record's metrics are aprmpc.sim.metrics on its arrays (whole run and second half),
     and the counts are those of its status and step-time arrays."""
     _, rec = closed_loop(three_link, "aprmpc")
     m = rec.meta["metrics"]

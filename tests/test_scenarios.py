@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import aprmpc
-from aprmpc.scenarios import SCENARIOS, SinusoidalDisturbance, disturbance_bound, make_scenario
+from aprmpc.sim.scenarios import SCENARIOS, SinusoidalDisturbance, disturbance_bound, make_scenario
 
 TS = 0.01
 

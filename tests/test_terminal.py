@@ -10,7 +10,7 @@ import pytest
 from _factories import mpc_weights, reference_start_model
 
 import aprmpc
-from aprmpc.terminal import lqr, riccati_residual, terminal_box
+from aprmpc.control.terminal import lqr, riccati_residual, terminal_box
 
 
 @pytest.fixture(scope="module")

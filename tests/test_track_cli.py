@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import aprmpc
-from aprmpc import metrics
+from aprmpc.sim import metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "scripts" / "track.py"

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from _factories import mpc_weights, reference_start_model, velocity_gain
 
-from aprmpc.terminal import lqr
-from aprmpc.tube import mrpi_box, tube_halfwidths
+from aprmpc.control.terminal import lqr
+from aprmpc.control.tube import mrpi_box, tube_halfwidths
 
 NP = 8
 

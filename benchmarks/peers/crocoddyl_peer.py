@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from aprmpc.controller import Controller
+from aprmpc.control.controller import Controller
 
 from . import RefHorizon, Task, aba, random_states
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from aprmpc.controller import Controller
+from aprmpc.control.controller import Controller
 
 from . import RefHorizon, Task
 

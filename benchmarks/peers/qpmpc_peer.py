@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from aprmpc.controller import Controller
-from aprmpc.discretize import ZOHDiscretizer
+from aprmpc.control.controller import Controller
+from aprmpc.model.discretize import ZOHDiscretizer
 
 from . import RefHorizon, Task, check_linear_model
 

@@ -1,6 +1,6 @@
 """Replay run records in meshcat: the arm, its reference and actual end-effector paths.
 
-:class:`Replay` turns one or more :class:`~aprmpc.record.RunRecord` into a meshcat scene:
+:class:`Replay` turns one or more :class:`~aprmpc.records.record.RunRecord` into a meshcat scene:
 
 - the robot, drawn from its Pinocchio visual model (primitives for the three-link arm,
   the ``.dae``/``.stl`` meshes of example-robot-data for UR5 and Panda), one copy per
@@ -48,8 +48,8 @@ with warnings.catch_warnings():  # meshcat's server module imports a deprecated 
     import meshcat.geometry as mg
     from meshcat.animation import Animation
 
-from .record import RunRecord, _atomic_write
-from .robot import RobotModel
+from ..model.robot import RobotModel
+from ..records.record import RunRecord, _atomic_write
 
 __all__ = ["Replay"]
 

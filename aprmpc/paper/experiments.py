@@ -80,7 +80,7 @@ TAIL_FRACTION = 0.5   #: the "tail" metrics use t >= TAIL_FRACTION * duration
 SEED = 0              #: seed of the disturbed scenario's random torque
 START = "rest"        #: x0 = [q_r(0); 0]: at rest on the reference's start position
 
-#: Every field of :class:`aprmpc.mpc.MPCSettings` the reproduction uses, spelled out so a
+#: Every field of :class:`aprmpc.control.mpc.MPCSettings` the reproduction uses, spelled out so a
 #: change of the library's defaults does not silently change the reproduction.
 MPC_OPTIONS = {
     "Np": NP,
@@ -103,7 +103,7 @@ MPC_OPTIONS = {
     "v_limit_share": 1.0,
     "q_limit_margin": 0.0,
 }
-#: ProxQP accuracy of the MPC's QP (aprmpc.condensed_qp.QPSettings fields); the other
+#: ProxQP accuracy of the MPC's QP (aprmpc.control.condensed_qp.QPSettings fields); the other
 #: fields (exact speed-ups such as screening) keep the library's defaults and are recorded
 #: per run in settings.json ("controllers").
 QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "verbose": False}
@@ -111,7 +111,7 @@ QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "verbose": False
 FAIR_PID_BANDWIDTH = 15.0  #: [rad/s], aprmpc.FairPID's default; see fair_pid_bandwidth_bound()
 CTC_GAINS = {"kp": 400.0, "kd": 40.0}  #: computed torque, critically damped at 20 rad/s
 
-#: §5.4's "unknown disturbance" (not given): the "disturbed" scenario of aprmpc.scenarios
+#: §5.4's "unknown disturbance" (not given): the "disturbed" scenario of aprmpc.sim.scenarios
 #: (last link's mass and inertia x mass_factor in the plant only; w(t) = [5 sin 2t,
 #: 10 sin(3t+1), 5 sin(4t+2)] N m plus uniform noise in ±2 N m per joint and sample, both
 #: x disturbance_scale; viscous 2 N m s/rad and Coulomb 3 N m friction).
@@ -214,7 +214,7 @@ GRID_CONTROLLERS = ("aprmpc", "mpc", "ctc", "pid-fair")
 def controller_options(name: str, lam: float | None = None) -> dict:
     """Keyword options of :func:`aprmpc.make_controller` for controller ``name``."""
     if name in ("aprmpc", "mpc"):
-        from .condensed_qp import QPSettings
+        from ..control.condensed_qp import QPSettings
 
         opts = dict(MPC_OPTIONS)
         if lam is not None:
@@ -364,7 +364,7 @@ def reference_peak_torque(robot, reference, mass_factor: float = 1.0,
     or disturbance), per joint."""
     import pinocchio as pin
 
-    from .plant import PlantConfig, perturbed_model
+    from ..sim.plant import PlantConfig, perturbed_model
 
     last = robot.model.njoints - 1
     model = perturbed_model(robot, PlantConfig(mass_scale={last: mass_factor}))
@@ -381,7 +381,7 @@ _ROBOT = None
 def _robot():
     global _ROBOT
     if _ROBOT is None:
-        from .robot import load_robot
+        from ..model.robot import load_robot
 
         _ROBOT = load_robot(ROBOT)
     return _ROBOT
@@ -393,18 +393,18 @@ def simulate(spec: RunSpec) -> dict:
     Returns
     -------
     dict
-        ``key``, ``metrics`` (of :func:`aprmpc.runner.record_metrics`, tail from
+        ``key``, ``metrics`` (of :func:`aprmpc.sim.runner.record_metrics`, tail from
         :data:`TAIL_FRACTION`), ``status``, ``wall_s``, ``controller_settings``,
         ``scenario`` (its meta) and, with ``spec.keep``, ``record`` (the
-        :class:`~aprmpc.record.RunRecord`).
+        :class:`~aprmpc.records.record.RunRecord`).
     """
     import time
 
-    from .factory import make_controller
-    from .plant import Plant
-    from .reference import PaperReference
-    from .runner import record_metrics, run
-    from .scenarios import make_scenario
+    from ..control.factory import make_controller
+    from ..model.reference import PaperReference
+    from ..sim.plant import Plant
+    from ..sim.runner import record_metrics, run
+    from ..sim.scenarios import make_scenario
 
     robot = _robot()
     reference = PaperReference()

@@ -12,8 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ._validation import as_vector
-from .exceptions import DimensionError
+from .._validation import as_vector
+from ..exceptions import DimensionError
 
 ReferenceFn = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 

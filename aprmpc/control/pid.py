@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validation import broadcast_vector
+from .._validation import broadcast_vector
 from .controller import Controller
 
 
@@ -24,7 +24,7 @@ class PID(Controller):
     Parameters
     ----------
     robot, reference, Ts
-        See :class:`~aprmpc.controller.Controller`.
+        See :class:`~aprmpc.control.controller.Controller`.
     kp, ki, kd : float or array_like, shape (nv,)
         Gains [N·m/rad, N·m/(rad·s), N·m·s/rad]; the paper's are 107, 50, 10.
     gravity_compensation : bool
@@ -88,7 +88,7 @@ class FairPID(PID):
 
     def __init__(self, robot, reference, Ts=0.01, *, bandwidth=15.0):
         ref = reference
-        from .reference import as_reference
+        from ..model.reference import as_reference
 
         q0 = as_reference(ref, robot.nq)(0.0)[0]
         J = 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(q0)))

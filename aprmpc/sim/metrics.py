@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .exceptions import DimensionError
+from ..exceptions import DimensionError
 
 
 def window_mask(t: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .reference import Reference
-from .robot import RobotModel
+from ..model.reference import Reference
+from ..model.robot import RobotModel
 
 
 class ReferenceHorizon:

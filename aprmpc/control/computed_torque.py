@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ._validation import broadcast_vector
+from .._validation import broadcast_vector
 from .controller import Controller
 
 
@@ -19,7 +19,7 @@ class ComputedTorque(Controller):
     Parameters
     ----------
     robot, reference, Ts
-        See :class:`~aprmpc.controller.Controller`.
+        See :class:`~aprmpc.control.controller.Controller`.
     kp, kd : float or array_like, shape (nv,)
         Outer-loop gains [1/s², 1/s]; defaults 400 and 40 (critically damped, 20 rad/s).
     """

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.robot import RobotModel
 from .plant import PlantConfig
-from .robot import RobotModel
 
 SCENARIOS = ("nominal", "peer_task", "disturbed")
 _REF_EFFORT = 500.0

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .exceptions import RecordError
+from ..exceptions import RecordError
 
 FORMAT = "aprmpc-run"
 FORMAT_VERSION = 1

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import as_vector
-from .reference import Reference, ReferenceFn, as_reference
-from .robot import RobotModel
+from .._validation import as_vector
+from ..model.reference import Reference, ReferenceFn, as_reference
+from ..model.robot import RobotModel
 
 
 @dataclass

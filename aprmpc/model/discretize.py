@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
-from ._validation import as_matrix, as_vector
-from .exceptions import DimensionError
+from .._validation import as_matrix, as_vector
+from ..exceptions import DimensionError
 
 # Padé (6, 6) coefficients b_k = (12-k)! 6! / (12! k! (6-k)!)
 _PADE6 = (1.0, 1.0 / 2, 5.0 / 44, 1.0 / 66, 1.0 / 792, 1.0 / 15840, 1.0 / 665280)

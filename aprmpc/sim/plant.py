@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from ._validation import as_vector, broadcast_vector
-from .exceptions import DimensionError, NonFiniteError
-from .robot import RobotModel
+from .._validation import as_vector, broadcast_vector
+from ..exceptions import DimensionError, NonFiniteError
+from ..model.robot import RobotModel
 
 DisturbanceFn = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 

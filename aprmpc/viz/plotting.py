@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .record import RunRecord, _atomic_write
+from ..records.record import RunRecord, _atomic_write
 
 if TYPE_CHECKING:  # matplotlib is imported by the functions only
     from matplotlib.figure import Figure

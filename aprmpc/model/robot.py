@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ._validation import as_vector
-from .exceptions import RobotFileError, RobotNotFound, UnsupportedRobot
+from .._validation import as_vector
+from ..exceptions import RobotFileError, RobotNotFound, UnsupportedRobot
 
 logger = logging.getLogger(__name__)
 
-ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
+ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
 THREE_LINK_URDF = ROBOTS_DIR / "three_link_arm.urdf"
 
 

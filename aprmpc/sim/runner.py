@@ -7,13 +7,13 @@ import time
 
 import numpy as np
 
+from .._validation import as_vector
+from ..control.controller import Controller
+from ..model.robot import RobotModel
+from ..records.record import RunRecord
+from ..system_info import package_versions
 from . import metrics
-from ._validation import as_vector
-from .controller import Controller
 from .plant import Plant
-from .record import RunRecord
-from .robot import RobotModel
-from .system_info import package_versions
 
 logger = logging.getLogger(__name__)
 

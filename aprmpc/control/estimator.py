@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validation import as_matrix, as_vector
+from .._validation import as_matrix, as_vector
 
 
 class GradientEstimator:

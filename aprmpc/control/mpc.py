@@ -3,18 +3,18 @@ r"""Linearised MPC, optionally adaptive and tube-robust: the paper's APRMPC and 
 One control step at time ``t`` with measured state ``x``:
 
 1. **Reference horizon** ``x_r(t + jTs)`` and feedforward ``u_ff = RNEA(q_r, v_r, a_r)``
-   (:class:`~aprmpc.horizon.ReferenceHorizon`, shifted from the previous step).
+   (:class:`~aprmpc.control.horizon.ReferenceHorizon`, shifted from the previous step).
 2. **Estimate** (adaptive only): the error ``e = x - x_r`` measured now updates the
    estimator with the one-step prediction made at the previous step
-   (:class:`~aprmpc.estimator.GradientEstimator`).
+   (:class:`~aprmpc.control.estimator.GradientEstimator`).
 3. **Linearise** the model at ``(x_r(t), u_ff(t))`` with Pinocchio's analytic ABA
    derivatives and **discretise** by zero-order hold, affine term included.
 4. **Model**: ``e⁺ = Â e + B̂ δu + D_j + d̂`` with ``Â = A + ΔÂ``, ``B̂ = B + ΔB̂``
    (estimated corrections), ``D_j`` the affine term that carries the linearisation along
    the moving reference, ``d̂`` the estimated bias.
-5. **QP** (:class:`~aprmpc.condensed_qp.CondensedQP`): condensed, with the state and
-   input constraints tightened along the tube (:mod:`aprmpc.tube`) and a terminal box
-   (:mod:`aprmpc.terminal`); warm-started from the shifted previous solution.
+5. **QP** (:class:`~aprmpc.control.condensed_qp.CondensedQP`): condensed, with the state and
+   input constraints tightened along the tube (:mod:`aprmpc.control.tube`) and a terminal box
+   (:mod:`aprmpc.control.terminal`); warm-started from the shifted previous solution.
 6. **Check**: the terminal set is enforced when the previous plan's shifted candidate
    (Theorem 2) ends inside it, otherwise the step is solved without it (status 1, counted);
    a failed QP is retried without the terminal set; if that fails too, the shifted
@@ -33,10 +33,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ._validation import broadcast_vector
+from .._validation import broadcast_vector
+from ..model.discretize import ZOHDiscretizer
 from .condensed_qp import CondensedQP, QPSettings
 from .controller import Controller
-from .discretize import ZOHDiscretizer
 from .estimator import GradientEstimator
 from .horizon import ReferenceHorizon
 from .terminal import lqr, terminal_box
