@@ -12,7 +12,7 @@ from _factories import TS, closed_loop, run_plant
 import aprmpc
 from aprmpc.records.record import ARRAY_FIELDS
 from aprmpc.sim import metrics
-from aprmpc.sim.runner import constraint_violations, record_metrics, run
+from aprmpc.sim.runner import constraint_violations, input_limit_hits, record_metrics, run
 
 
 class _FailingController(aprmpc.ComputedTorque):
@@ -121,7 +121,7 @@ def test_metrics_agree_with_the_metrics_module(three_link):
     and the counts are those of its status and step-time arrays."""
     _, rec = closed_loop(three_link, "aprmpc")
     m = rec.meta["metrics"]
-    t, q, qr, u = rec.t, rec.q, rec.q_ref, rec.u
+    t, q, qr, u = rec.t, rec.q_true, rec.q_ref, rec.u
     T = t[-1] + TS
     window = (T / 2, T + 1.0)
     assert m["samples"] == len(t)
@@ -162,18 +162,61 @@ def _synthetic_record(robot, n=10):
 
 
 def test_constraint_violations_count_samples_by_kind(three_link):
-    """constraint_violations counts samples whose torque, true position or true speed is
-    outside the limits, a sample counted once in the total."""
+    """constraint_violations counts samples whose applied torque, true position or true
+    speed is outside the limits, a sample counted once in the total."""
     rec = _synthetic_record(three_link)
-    rec.u[1, 0] = three_link.tau_max[0] * 1.01
+    rec.u_applied[1, 0] = three_link.tau_max[0] * 1.01
     rec.x_true[2, 1] = three_link.q_max[1] + 0.01
     rec.x_true[3, 2] = three_link.q_min[2] - 0.01
     rec.x_true[4, 4] = -three_link.v_max[1] - 0.01
-    rec.u[4, 2] = -three_link.tau_max[2] * 2  # same sample as a speed violation
+    rec.u_applied[4, 2] = -three_link.tau_max[2] * 2  # same sample as a speed violation
     rec.x[5, 0] = 10.0  # only the measurement: not a violation of the true system
-    rec.u[6] = three_link.tau_max  # on the limit: admissible
+    rec.u_applied[6] = three_link.tau_max  # on the limit: admissible
+    rec.u[7] = 2 * three_link.tau_max  # commanded, not applied: no violation of the system
     assert constraint_violations(rec, three_link) == {
         "total": 4, "input": 2, "position": 2, "velocity": 1}
+
+
+def test_input_limit_hits_count_the_demand_before_clipping(three_link):
+    """input_limit_hits counts samples whose demanded torque (u_demand) exceeds a limit,
+    even though the commanded torque was clipped onto it."""
+    rec = _synthetic_record(three_link)
+    rec.u_demand = rec.u.copy()
+    rec.u_demand[2, 1] = three_link.tau_max[1] * 1.5
+    rec.u[2, 1] = three_link.tau_max[1]
+    rec.u_demand[5] = -three_link.tau_max  # on the limit: not a hit
+    assert input_limit_hits(rec, three_link) == 1
+
+
+def test_controller_demand_is_recorded_before_clipping(three_link):
+    """A controller whose law asks for more than the limits is clipped, and the record
+    keeps the demand: the hit count is positive while no applied torque leaves the box."""
+    ref = aprmpc.Constant(np.zeros(3))
+    ctrl = aprmpc.ComputedTorque(three_link, ref, TS, kp=1e6, kd=1e3)
+    rec = run(ctrl, aprmpc.Plant(three_link), 0.2, x0=np.r_[0.5, 0.5, 0.5, 0, 0, 0])
+    assert np.all(np.abs(rec.u) <= three_link.tau_max + 1e-12)
+    assert rec.meta["metrics"]["input_limit_hits"] > 0
+    assert np.any(np.abs(rec.u_demand) > three_link.tau_max)
+
+
+def test_tracking_error_is_that_of_the_true_state(three_link):
+    """With measurement noise the metrics' RMSE is computed on the true positions and the
+    measured one is reported beside it (larger)."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.ComputedTorque(three_link, ref, TS)
+    plant = aprmpc.Plant(three_link, aprmpc.PlantConfig(noise_q=1e-3, seed=3))
+    rec = run(ctrl, plant, 2.0)
+    m = rec.meta["metrics"]
+    assert m["rmse"] == pytest.approx(metrics.rmse(rec.q_true, rec.q_ref), rel=1e-12)
+    assert m["rmse_measured"] == pytest.approx(metrics.rmse(rec.q, rec.q_ref), rel=1e-12)
+    assert m["rmse_measured"] > m["rmse"]
+
+
+def test_tail_window_starts_from_t0(three_link):
+    """The default tail is the second half of [t0, t_end), not of [0, t_end)."""
+    ref = aprmpc.default_reference(three_link)
+    rec = run(aprmpc.ComputedTorque(three_link, ref, TS), aprmpc.Plant(three_link), 2.0, t0=6.0)
+    assert rec.meta["metrics"]["tail_window"] == pytest.approx([7.0, 8.0])
 
 
 def _plain(obj):

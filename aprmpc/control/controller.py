@@ -39,6 +39,9 @@ class StepInfo:
         The same for the nominal model without adaptation (NaN without a model).
     predicted : ndarray or None
         Predicted states ``[x(k|k), …, x(k+Np|k)]``, shape (Np+1, nx), or None.
+    demand : ndarray or None
+        The torque the control law asked for before clipping to the limits [N·m],
+        shape (nv,) (a view, overwritten by the next step).
     """
 
     compute_time: float = 0.0
@@ -48,6 +51,7 @@ class StepInfo:
     pred_error: float = float("nan")
     pred_error_nominal: float = float("nan")
     predicted: np.ndarray | None = None
+    demand: np.ndarray | None = None
 
 
 class Controller(ABC):
@@ -109,6 +113,8 @@ class Controller(ABC):
         return {"name": self.name, "Ts": self.Ts}
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:
-        """Clip to ``±tau_max`` (two ufunc calls: cheaper than ``np.clip`` on small arrays)."""
+        """Clip to ``±tau_max`` (two ufunc calls: cheaper than ``np.clip`` on small arrays);
+        the unclipped demand is kept in :attr:`info` ``.demand``."""
+        self.info.demand = tau
         out = np.minimum(tau, self.tau_max)
         return np.maximum(out, self._tau_min, out=out)

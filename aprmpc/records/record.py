@@ -28,7 +28,7 @@ ARRAY_FIELDS = (
     "step_time", "qp_status", "qp_iter", "fallback", "pred_error", "pred_error_nominal",
 )
 #: arrays a record may hold (None when the controller has no such state)
-OPTIONAL_FIELDS = ("estimate_bias", "estimate_theta_norm", "predicted")
+OPTIONAL_FIELDS = ("u_demand", "estimate_bias", "estimate_theta_norm", "predicted")
 
 
 @dataclass
@@ -63,6 +63,8 @@ class RunRecord:
     pred_error, pred_error_nominal : ndarray, shape (N,)
         Norm of the one-step prediction error with and without adaptation (NaN where
         the controller has no prediction model).
+    u_demand : ndarray, shape (N, nu), optional
+        Torque the control law demanded before clipping to the limits [N·m].
     estimate_bias : ndarray, shape (N, nx), optional
         The estimator's bias ``d̂`` after the update at ``t[k]`` (adaptive MPC only).
     estimate_theta_norm : ndarray, shape (N,), optional
@@ -90,6 +92,7 @@ class RunRecord:
     pred_error: np.ndarray
     pred_error_nominal: np.ndarray
     meta: dict = field(default_factory=dict)
+    u_demand: np.ndarray | None = None
     estimate_bias: np.ndarray | None = None
     estimate_theta_norm: np.ndarray | None = None
     predicted: np.ndarray | None = None

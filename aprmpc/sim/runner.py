@@ -21,11 +21,13 @@ logger = logging.getLogger(__name__)
 def constraint_violations(record: RunRecord, robot: RobotModel, tol: float = 1e-9) -> dict:
     """Samples where the true system's constraints were exceeded.
 
-    Counts samples whose commanded torque exceeds the torque limits, or whose true
-    position or speed is outside the joint or velocity limits.
+    Counts samples whose *true* position or speed (``record.x_true``) is outside the
+    joint or velocity limits, or whose *applied* torque exceeds the torque limits (only
+    possible with a plant that does not saturate). Demands beyond the limits that the
+    controller clipped are counted separately, by :func:`input_limit_hits`.
     """
     n = robot.nq
-    u_bad = np.any(np.abs(record.u) > robot.tau_max + tol, axis=1)
+    u_bad = np.any(np.abs(record.u_applied) > robot.tau_max + tol, axis=1)
     q, v = record.x_true[:, :n], record.x_true[:, n:]
     q_bad = np.any((q < robot.q_min - tol) | (q > robot.q_max + tol), axis=1)
     v_bad = np.any(np.abs(v) > robot.v_max + tol, axis=1)
@@ -33,17 +35,38 @@ def constraint_violations(record: RunRecord, robot: RobotModel, tol: float = 1e-
             "position": int(q_bad.sum()), "velocity": int(v_bad.sum())}
 
 
+def input_limit_hits(record: RunRecord, robot: RobotModel, tol: float = 1e-9) -> int:
+    """Samples where the controller *demanded* more than a torque limit (before clipping).
+
+    Uses ``record.u_demand`` when the record has it (every controller of aprmpc fills
+    it); otherwise the commanded torque ``record.u``.
+    """
+    u = record.u_demand if record.u_demand is not None else record.u
+    return int(np.sum(np.any(np.abs(u) > robot.tau_max + tol, axis=1)))
+
+
 def record_metrics(record: RunRecord, robot: RobotModel, tail_start: float | None = None) -> dict:
-    """The run's metrics: whole run, tail (second half by default), timings, failures."""
+    """The run's metrics: whole run, tail, timings, failures.
+
+    Tracking errors are those of the plant's **true** joint positions (``x_true``); when
+    the measurement differs from the truth (noise, faults) the same errors of the
+    *measured* positions are reported too, under ``*_measured``. The tail window is the
+    second half of the run, ``[t0 + (t_end - t0)/2, t_end)``, unless ``tail_start`` [s]
+    says otherwise.
+    """
     t = record.t
     if len(t) < 2:
         return {"samples": len(t)}
-    t_end = t[-1] + (t[1] - t[0])
-    tail = (0.5 * t_end if tail_start is None else tail_start, t_end + 1.0)
-    whole = metrics.summary(t, record.q, record.q_ref, record.u)
-    tail_m = metrics.summary(t, record.q, record.q_ref, record.u, window=tail)
+    t0 = float(t[0])
+    t_end = float(t[-1] + (t[1] - t[0]))
+    start = t0 + 0.5 * (t_end - t0) if tail_start is None else float(tail_start)
+    tail = (start, t_end + 1.0)
+    q_true = record.q_true
+    whole = metrics.summary(t, q_true, record.q_ref, record.u)
+    tail_m = metrics.summary(t, q_true, record.q_ref, record.u, window=tail)
     st = record.step_time
-    return {
+    violations = constraint_violations(record, robot)
+    out = {
         "samples": len(t),
         "rmse": whole["rmse"],
         "rmse_per_joint": whole["rmse_per_joint"],
@@ -54,16 +77,22 @@ def record_metrics(record: RunRecord, robot: RobotModel, tail_start: float | Non
         "rmse_tail_per_joint": tail_m["rmse_per_joint"],
         "max_abs_error_tail": tail_m["max_abs_error"],
         "iafv_tail": tail_m["iafv"],
-        "tail_window": [float(tail[0]), float(t_end)],
+        "tail_window": [float(start), float(t_end)],
         "step_time_us": {"median": float(np.median(st) * 1e6),
                          "p99": float(np.percentile(st, 99) * 1e6),
                          "max": float(np.max(st) * 1e6)},
         "qp_failures": int(np.sum(record.qp_status == 2)),
         "terminal_relaxations": int(np.sum(record.qp_status == 1)),
-        "constraint_violations": constraint_violations(record, robot)["total"],
-        "constraint_violation_detail": constraint_violations(record, robot),
+        "input_limit_hits": input_limit_hits(record, robot),
+        "constraint_violations": violations["total"],
+        "constraint_violation_detail": violations,
         "nonfinite_torques": int(np.sum(~np.isfinite(record.u).all(axis=1))),
     }
+    q_meas = record.q
+    if not np.array_equal(q_meas, q_true, equal_nan=True):
+        out["rmse_measured"] = metrics.rmse(q_meas, record.q_ref)
+        out["rmse_tail_measured"] = metrics.rmse(q_meas, record.q_ref, t, tail)
+    return out
 
 
 def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray | None = None,
@@ -115,6 +144,7 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
         "disturbance": np.full((N, n), np.nan), "step_time": np.full(N, np.nan),
         "qp_status": np.zeros(N, dtype=np.int8), "qp_iter": np.zeros(N, dtype=np.int32),
         "fallback": np.zeros(N, dtype=bool), "pred_error": np.full(N, np.nan),
+        "u_demand": np.full((N, n), np.nan),
         "pred_error_nominal": np.full(N, np.nan),
     }
     x = plant.reset(x0, t0)
@@ -137,6 +167,7 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
             info = controller.info
             q_r, v_r, a_r = ref(t)
             buf["x"][k], buf["x_true"][k], buf["u"][k] = x, x_true, tau
+            buf["u_demand"][k] = tau if info.demand is None else info.demand
             buf["q_ref"][k], buf["v_ref"][k], buf["a_ref"][k] = q_r, v_r, a_r
             buf["step_time"][k] = info.compute_time
             buf["qp_status"][k], buf["qp_iter"][k] = info.qp_status, info.qp_iter
