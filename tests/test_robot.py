@@ -424,3 +424,62 @@ def test_urdf_path_loads_like_named_robot(three_link):
     np.testing.assert_allclose(r.mass_matrix(q), three_link.mass_matrix(q), rtol=1e-14)
     np.testing.assert_allclose(r.gravity(q), three_link.gravity(q), rtol=1e-14)
     assert r.name == "three_link_arm"
+
+
+ARM_SIZES = {"ur3": 6, "ur10": 6, "xarm7": 7, "z1": 7, "so100": 6, "so101": 6,
+             "talos_arm": 7, "finger_edu": 3}
+
+
+@pytest.mark.parametrize(("name", "n"), sorted(ARM_SIZES.items()))
+def test_named_erd_arms_load_fixed_base_with_meshes(name, n):
+    """Every named example-robot-data arm loads with a fixed base (nq = nv = n), positive
+    limits, a home inside its limits and its visual meshes found."""
+    r = aprmpc.load_robot(name)
+    assert (r.nq, r.nv) == (n, n)
+    assert np.all(r.tau_max > 0) and np.all(r.v_max > 0)
+    assert np.all((r.q_home >= r.q_min) & (r.q_home <= r.q_max))
+    assert r.visual_model is not None and r.visual_model.ngeoms > 0
+
+
+def test_erd_urdf_by_path_finds_meshes_and_home():
+    """An example-robot-data URDF given by path resolves its package://example-robot-data
+    meshes and gets the same home as the named arm."""
+    ur10 = aprmpc.load_robot("ur10")
+    path = ur10.urdf_path.parent / "ur10_joint_limited_robot.urdf"
+    r = aprmpc.load_robot(path)
+    assert r.visual_model is not None and r.visual_model.ngeoms == ur10.visual_model.ngeoms
+    np.testing.assert_array_equal(r.q_home, ur10.q_home)
+
+
+def _two_link_urdf(effort: str) -> str:
+    link = ("<link name='{n}'><inertial><origin xyz='0.25 0 0'/><mass value='1'/>"
+            "<inertia ixx='0.01' iyy='0.02' izz='0.02' ixy='0' ixz='0' iyz='0'/>"
+            "</inertial></link>")
+    joint = ("<joint name='j{i}' type='revolute'><parent link='{p}'/><child link='{c}'/>"
+             "<origin xyz='{x} 0 0'/><axis xyz='0 1 0'/>"
+             "<limit lower='-2' upper='2' velocity='3' {effort}/></joint>")
+    return ("<?xml version='1.0'?><robot name='two'><link name='base'/>"
+            + link.format(n="l1") + link.format(n="l2")
+            + joint.format(i=1, p="base", c="l1", x=0, effort=effort)
+            + joint.format(i=2, p="l1", c="l2", x=0.5, effort=effort) + "</robot>")
+
+
+def test_missing_effort_limits_are_refused_with_the_override_named(tmp_path):
+    """A URDF without effort limits is refused with a message naming effort_limit, and
+    loads with the override."""
+    path = tmp_path / "two.urdf"
+    path.write_text(_two_link_urdf(""))
+    with pytest.raises(aprmpc.UnsupportedRobot, match="effort_limit"):
+        aprmpc.load_robot(path)
+    r = aprmpc.load_robot(path, effort_limit=[20.0, 10.0], velocity_limit=2.0)
+    np.testing.assert_array_equal(r.tau_max, [20.0, 10.0])
+    np.testing.assert_array_equal(r.v_max, [2.0, 2.0])
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, [1.0, 2.0, 3.0]])
+def test_bad_limit_override_names_the_argument(tmp_path, bad):
+    """A non-positive, infinite or wrongly sized override raises ValueError naming it."""
+    path = tmp_path / "two.urdf"
+    path.write_text(_two_link_urdf("effort='5'"))
+    with pytest.raises(ValueError, match="effort_limit"):
+        aprmpc.load_robot(path, effort_limit=bad)

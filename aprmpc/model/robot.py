@@ -24,24 +24,46 @@ ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
 THREE_LINK_URDF = ROBOTS_DIR / "three_link_arm.urdf"
 
 
+_UR_HOME = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+_PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+
+
 @dataclass(frozen=True)
 class _Known:
     """A robot ``load_robot`` knows by name."""
 
-    source: str  # "file" or "erd"
-    target: str  # URDF path or example-robot-data name
+    source: str  # "file" (a URDF of this repository) or "erd" (example-robot-data)
+    target: str  # URDF path, or its sub-path inside example-robot-data's robots folder
     gravity: float
-    home: tuple[float, ...] | None = None  # None: zeros / erd's q0
+    home: tuple[float, ...] | None = None  # None: zeros clipped into the limits
     lock: tuple[str, ...] = ()  # joints locked at their home value
 
 
 KNOWN_ROBOTS: dict[str, _Known] = {
     "three_link": _Known("file", str(THREE_LINK_URDF), 9.8),
-    "ur5": _Known("erd", "ur5", 9.81, home=(0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)),
-    "panda": _Known(
-        "erd", "panda", 9.81, lock=("panda_finger_joint1", "panda_finger_joint2")
-    ),
+    "ur3": _Known("erd", "ur_description/urdf/ur3_robot.urdf", 9.81, home=_UR_HOME),
+    "ur5": _Known("erd", "ur_description/urdf/ur5_robot.urdf", 9.81, home=_UR_HOME),
+    "ur10": _Known("erd", "ur_description/urdf/ur10_robot.urdf", 9.81, home=_UR_HOME),
+    "panda": _Known("erd", "panda_description/urdf/panda.urdf", 9.81, home=_PANDA_HOME,
+                    lock=("panda_finger_joint1", "panda_finger_joint2")),
+    "xarm7": _Known("erd", "xarm_description/urdf/xarm7.urdf", 9.81),
+    "z1": _Known("erd", "z1_description/urdf/z1.urdf", 9.81,
+                 home=(0.0, 0.262, -0.262, 0.0, 0.0, 0.0, 0.0)),
+    "so100": _Known("erd", "so_arm_description/urdf/so100.urdf", 9.81),
+    "so101": _Known("erd", "so_arm_description/urdf/so101.urdf", 9.81),
+    "talos_arm": _Known("erd", "talos_data/robots/talos_left_arm.urdf", 9.81,
+                        home=(0.173, 0.0, -0.525, 0.0, 0.0, 0.1, 0.0)),
+    "finger_edu": _Known("erd", "finger_edu_description/robots/finger_edu.urdf", 9.81),
 }
+
+#: home configurations of example-robot-data URDFs loaded by path, by file name
+_HOME_BY_FILE: dict[str, tuple[float, ...]] = {
+    Path(k.target).name: k.home for k in KNOWN_ROBOTS.values()
+    if k.source == "erd" and k.home is not None and not k.lock
+}
+for _name in ("ur3_joint_limited_robot.urdf", "ur5_joint_limited_robot.urdf",
+              "ur10_joint_limited_robot.urdf", "ur3_gripper.urdf", "ur5_gripper.urdf"):
+    _HOME_BY_FILE[_name] = _UR_HOME
 
 
 class RobotModel:
@@ -109,7 +131,8 @@ class RobotModel:
         if np.any(self.tau_max <= 0):
             raise UnsupportedRobot(
                 f"robot {name!r} has a non-positive effort limit {self.tau_max}; "
-                "set <limit effort=...> for every joint in the URDF"
+                "set <limit effort=...> for every joint in the URDF, or load it with "
+                "load_robot(path, effort_limit=...)"
             )
         self.q_home = (
             np.zeros(self.nq) if q_home is None else as_vector(q_home, self.nq, "q_home")
@@ -235,7 +258,39 @@ class RobotModel:
         return self._A_l, self._B_l
 
 
-def _load_urdf(path: Path, name: str, gravity: float | None) -> RobotModel:
+def _package_dirs(path: Path) -> list[str]:
+    """Folders that resolve ``package://`` mesh paths of the URDF at ``path``: every
+    ancestor folder, so ``package://example-robot-data/robots/...`` (found from the
+    ``share`` folder) and ``package://<pkg>/...`` (from the package's parent) both work."""
+    path = path.resolve()
+    return [str(p) for p in path.parents][:8]
+
+
+def _limit_override(value, size: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must be a scalar or have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr) & (arr > 0)):
+        raise ValueError(f"{name} must be finite and > 0, got {arr}")
+    return arr
+
+
+def _default_home(model: pin.Model, home) -> np.ndarray:
+    lo = np.array(model.lowerPositionLimit, dtype=float)
+    hi = np.array(model.upperPositionLimit, dtype=float)
+    if home is not None:
+        return np.array(home, dtype=float)
+    q = np.zeros(model.nq)
+    outside = (q < lo) | (q > hi)
+    q[outside] = 0.5 * (lo[outside] + hi[outside])
+    return q
+
+
+def _load_urdf(path: Path, name: str, gravity: float | None, *, home=None,
+               lock: tuple[str, ...] = (), effort_limit=None,
+               velocity_limit=None) -> RobotModel:
     if not path.is_file():
         raise RobotFileError(f"URDF file not found: {path}")
     try:
@@ -243,43 +298,45 @@ def _load_urdf(path: Path, name: str, gravity: float | None) -> RobotModel:
     except Exception as exc:  # pinocchio raises ValueError/RuntimeError on bad XML
         raise RobotFileError(f"cannot parse URDF file {path}: {exc}") from exc
     visual = None
-    package_dirs = [str(path.parent), str(path.parent.parent)]
+    package_dirs = _package_dirs(path)
     try:
         visual = pin.buildGeomFromUrdf(
             model, str(path), pin.GeometryType.VISUAL, package_dirs=package_dirs
         )
     except Exception as exc:  # meshes that cannot be found do not stop the dynamics
         logger.warning("visual geometry of %s not loaded: %s", path, exc)
+    if home is None:
+        home = _HOME_BY_FILE.get(path.name) if name == path.stem else None
+        if home is not None and len(home) != model.nq:
+            home = None
+    if lock:
+        full_home = _default_home(model, None)
+        ids = [model.getJointId(j) for j in lock]
+        keep = [i for i in range(model.nq) if model.names[_joint_of_q(model, i)] not in lock]
+        if home is not None:
+            full_home[keep] = home
+        if visual is not None:
+            model, visual = pin.buildReducedModel(model, visual, ids, full_home)
+        else:
+            model = pin.buildReducedModel(model, ids, full_home)
     if gravity is not None:
         model.gravity.linear = np.array([0.0, 0.0, -gravity])
+    if effort_limit is not None:
+        model.effortLimit = _limit_override(effort_limit, model.nv, "effort_limit")
+    if velocity_limit is not None:
+        model.velocityLimit = _limit_override(velocity_limit, model.nv, "velocity_limit")
     return RobotModel(model, name=name, visual_model=visual, urdf_path=path,
-                      package_dirs=package_dirs)
+                      package_dirs=package_dirs, q_home=_default_home(model, home))
 
 
-def _load_erd(spec: _Known, name: str) -> RobotModel:
-    from example_robot_data.robots_loader import ROBOTS
-
-    loader = ROBOTS[spec.target]()
-    robot = loader.robot
-    model, visual = robot.model, robot.visual_model
-    q0 = np.array(robot.q0, dtype=float)
-    if spec.lock:
-        ids = [model.getJointId(j) for j in spec.lock]
-        model, visual = pin.buildReducedModel(model, visual, ids, q0)
-        keep = [i for i in range(robot.model.nq)
-                if robot.model.names[_joint_of_q(robot.model, i)] not in spec.lock]
-        q0 = q0[keep]
-    model.gravity.linear = np.array([0.0, 0.0, -spec.gravity])
-    home = np.array(spec.home) if spec.home is not None else q0
-    return RobotModel(
-        model,
-        name=name,
-        visual_model=visual,
-        urdf_path=Path(loader.df_path),
-        package_dirs=[str(Path(loader.model_path).resolve()),
-                      str(Path(loader.model_path).resolve().parent)],
-        q_home=home,
-    )
+def _erd_urdf(subpath: str) -> Path:
+    """Absolute path of a URDF shipped by example-robot-data."""
+    try:
+        from example_robot_data.utils import getModelPath
+    except ImportError as exc:  # pragma: no cover - a declared dependency
+        raise RobotFileError(
+            "example-robot-data is not installed: pip install example-robot-data") from exc
+    return Path(getModelPath(subpath)) / subpath
 
 
 def _joint_of_q(model: pin.Model, iq: int) -> int:
@@ -289,18 +346,26 @@ def _joint_of_q(model: pin.Model, iq: int) -> int:
     raise IndexError(iq)
 
 
-def load_robot(name_or_path: str | Path, *, gravity: float | None = None) -> RobotModel:
+def load_robot(name_or_path: str | Path, *, gravity: float | None = None,
+               effort_limit: float | np.ndarray | None = None,
+               velocity_limit: float | np.ndarray | None = None) -> RobotModel:
     """Load a robot by name or from a URDF file.
 
     Parameters
     ----------
     name_or_path : str or Path
-        ``"three_link"`` (the paper's arm, ``robots/three_link_arm.urdf``),
-        ``"ur5"``, ``"panda"`` (from example-robot-data; Panda with its fingers locked,
-        so ``nq = nv = 7``), or the path of any URDF file of a fixed-base arm.
+        A name of :data:`KNOWN_ROBOTS` — ``"three_link"`` (the paper's arm,
+        ``robots/three_link_arm.urdf``) or an arm of example-robot-data: ``"ur3"``,
+        ``"ur5"``, ``"ur10"``, ``"panda"`` (fingers locked, ``nq = nv = 7``), ``"xarm7"``,
+        ``"z1"``, ``"so100"``, ``"so101"``, ``"talos_arm"``, ``"finger_edu"``, all with a
+        fixed base — or the path of any URDF file of a fixed-base arm. Meshes referred to
+        as ``package://...`` are searched in the URDF's ancestor folders.
     gravity : float, optional
         Magnitude of gravity along −z [m/s²]. Default: 9.8 for the paper's arm,
         9.81 otherwise.
+    effort_limit, velocity_limit : float or array_like, shape (nv,), optional
+        Replace the URDF's torque [N·m] / speed [rad/s] limits, e.g. for a URDF that has
+        none.
 
     Raises
     ------
@@ -312,16 +377,13 @@ def load_robot(name_or_path: str | Path, *, gravity: float | None = None) -> Rob
         The model has continuous/free joints (``nq != nv``) or no effort limits.
     """
     key = str(name_or_path)
+    limits = {"effort_limit": effort_limit, "velocity_limit": velocity_limit}
     if key in KNOWN_ROBOTS:
         spec = KNOWN_ROBOTS[key]
-        if spec.source == "file":
-            robot = _load_urdf(Path(spec.target), key, spec.gravity if gravity is None else gravity)
-        else:
-            robot = _load_erd(spec, key)
-            if gravity is not None:
-                robot.model.gravity.linear = np.array([0.0, 0.0, -gravity])
-        return robot
+        path = Path(spec.target) if spec.source == "file" else _erd_urdf(spec.target)
+        return _load_urdf(path, key, spec.gravity if gravity is None else gravity,
+                          home=spec.home, lock=spec.lock, **limits)
     path = Path(key)
     if path.suffix.lower() == ".urdf" or path.exists() or "/" in key:
-        return _load_urdf(path, path.stem, 9.81 if gravity is None else gravity)
+        return _load_urdf(path, path.stem, 9.81 if gravity is None else gravity, **limits)
     raise RobotNotFound(key, list(KNOWN_ROBOTS))
