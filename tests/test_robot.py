@@ -465,10 +465,10 @@ def _two_link_urdf(effort: str) -> str:
 
 
 def test_missing_effort_limits_are_refused_with_the_override_named(tmp_path):
-    """A URDF without effort limits is refused with a message naming effort_limit, and
+    """A URDF with zero effort limits is refused with a message naming effort_limit, and
     loads with the override."""
     path = tmp_path / "two.urdf"
-    path.write_text(_two_link_urdf(""))
+    path.write_text(_two_link_urdf("effort='0'"))
     with pytest.raises(aprmpc.UnsupportedRobot, match="effort_limit"):
         aprmpc.load_robot(path)
     r = aprmpc.load_robot(path, effort_limit=[20.0, 10.0], velocity_limit=2.0)
