@@ -8,11 +8,12 @@ from .control.computed_torque import ComputedTorque
 from .control.controller import Controller, StepInfo
 from .control.estimator import GradientEstimator
 from .control.factory import CONTROLLERS, make_controller
-from .control.mpc import APRMPC, LinearMPC, MPCSettings, RobustAdaptiveMPC
+from .control.mpc import APRMPC, LinearMPC, MPCSettings, OffsetFreeMPC, RobustAdaptiveMPC
 from .control.pid import PID, FairPID
 from .exceptions import (
     AprmpcError,
     DimensionError,
+    InfeasibleSettings,
     NonFiniteError,
     RecordError,
     RobotFileError,
@@ -51,11 +52,13 @@ __all__ = [
     "DimensionError",
     "FairPID",
     "GradientEstimator",
+    "InfeasibleSettings",
     "LinearMPC",
     "MPCSettings",
     "MinimumJerk",
     "MultiSine",
     "NonFiniteError",
+    "OffsetFreeMPC",
     "PaperReference",
     "Plant",
     "PlantConfig",

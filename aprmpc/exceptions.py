@@ -52,3 +52,8 @@ class NonFiniteError(AprmpcError, ValueError):
 
 class RecordError(AprmpcError, ValueError):
     """A run record on disk is damaged, truncated or of another format version."""
+
+
+class InfeasibleSettings(AprmpcError, ValueError):
+    """The controller's settings leave no admissible tube, terminal set or reference on
+    this arm; the message names the joint, the margin and the setting to change."""

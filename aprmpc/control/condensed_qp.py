@@ -1,19 +1,23 @@
 r"""The nominal MPC problem (paper eqs. 28-33) in condensed form, solved by dense ProxQP.
 
-Error coordinates ``e = x - x_r`` and inputs ``δu = u - u_ff`` with the affine model
-``e_{j+1} = Â e_j + B̂ δu_j + D_j`` give the stacked prediction
-``E = G δU + E_free`` with ``G`` block lower-triangular (blocks ``Â^{i-j} B̂``) and
-``E_free = Φ e_0 + Ψ vec(D)``. The QP in ``δU ∈ R^{Np nu}`` is
+Error coordinates ``e = x − x_r`` and inputs ``δu = u − u_ff`` with the time-varying affine
+model ``e_{j+1} = A_j e_j + B_j δu_j + D_j`` give the stacked prediction
+``E = G δU + E_free`` with ``G`` block lower-triangular (block ``(i, j)`` is
+``A_i ⋯ A_{j+1} B_j``), formed by the stage recursion ``G_i = A_i G_{i−1}`` (new column
+``B_i``) and ``E_{free,i} = A_i E_{free,i−1} + D_i`` — no dense transition matrix. The QP in
+``δU ∈ R^{Np nu}`` is
 
 .. math::
 
     \min_{\delta U} \tfrac12 \delta U^\top (G^\top \bar Q G + \bar R)\,\delta U
         + (G^\top \bar Q E_{free})^\top \delta U
-    \quad\text{s.t.}\quad l \le G\,\delta U \le u, \quad l_b \le \delta U \le u_b
+    \quad\text{s.t.}\quad l \le G\,\delta U \le u,\;
+    l_f \le C_f\,\delta U \le u_f,\; l_b \le \delta U \le u_b
 
-with ``Q̄ = blkdiag(Q, …, Q, H)``, the state (and terminal-set) bounds as the rows of
-``G`` and the input bounds as ProxQP box constraints. The QP object is built once;
-every step updates its matrices in place and warm-starts from the shifted solution.
+with ``Q̄ = blkdiag(Q, …, Q, H)``, the tightened state bounds on the rows of ``G``, the
+terminal set's rows ``C_f = V^{-1} G_{Np}`` and the input bounds as ProxQP box
+constraints. The QP objects are built once; every step updates them in place and
+warm-starts from the shifted solution.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import proxsuite
 
 _PROXQP = proxsuite.proxqp
 SOLVED = _PROXQP.PROXQP_SOLVED
+INF = 1e20  #: ProxQP's "no bound"
 
 
 @dataclass
@@ -41,10 +46,13 @@ class QPSettings:
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
     screening : bool
-        Solve without the state rows of stages 1..Np-1 first and keep that solution when
-        it satisfies them (exact; see :meth:`CondensedQP.solve`).
+        Solve with only the last stage's rows first and keep that solution when it
+        satisfies every state row (exact; see :meth:`CondensedQP.solve`).
     row_tol : float
         Violation of a state row [rad or rad/s] still accepted from the screened QP.
+    soft_penalty : float
+        Weight of the exact-penalty slack of the soft QP (objective-scaled units per
+        unit of ``row_scale``), used only when the hard QP fails.
     """
 
     eps_abs: float = 1e-6
@@ -54,6 +62,15 @@ class QPSettings:
     verbose: bool = False
     screening: bool = True
     row_tol: float = 1e-6
+    soft_penalty: float = 1e6
+
+
+def _configure(qp, s: QPSettings) -> None:
+    st = qp.settings
+    st.eps_abs, st.eps_rel = s.eps_abs, s.eps_rel
+    st.max_iter, st.verbose = s.max_iter, s.verbose
+    st.max_iter_in = s.max_iter_in
+    st.initial_guess = _PROXQP.InitialGuess.WARM_START
 
 
 class CondensedQP:
@@ -75,37 +92,29 @@ class CondensedQP:
         self.nx, self.nu, self.Np = nx, nu, Np
         self.n = n = Np * nu
         self.n_in = Np * nx
-        self.settings = settings or QPSettings()
+        self.settings = s = settings or QPSettings()
         # objective scaling: unit mean diagonal for the input weight keeps ProxQP's
         # absolute tolerance meaningful whatever the user's units
         self._scale = 1.0 / max(float(np.mean(np.diag(R))), 1e-300)
         self.Qstack = np.repeat((Q * self._scale)[None], Np, axis=0)  # last block: H
         self.Rbar = np.kron(np.eye(Np), R * self._scale)
-        # block-Toeplitz gather index: block (i, j) is power i - j, or the zero block Np
-        i, j = np.meshgrid(np.arange(Np), np.arange(Np), indexing="ij")
-        tidx = np.where(i >= j, i - j, Np)
-        # flat gather index of Psi (Np nx, Np nx) into the stacked powers (Np + 1, nx, nx)
-        a, b = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-        flat = tidx[:, None, :, None] * nx * nx + a[None, :, None, :] * nx + b[None, :, None, :]
-        self._psi_idx = flat.reshape(Np * nx, Np * nx)
-        self._psi = np.zeros((Np * nx, Np * nx))
-        self._pow = np.zeros((Np + 1, nx, nx))  # A^0..A^{Np-1}, and a zero block at Np
-        self._pow[0] = np.eye(nx)
-        self.qp = _PROXQP.dense.QP(n, 0, self.n_in, box_constraints=True)
-        self.qp_reduced = _PROXQP.dense.QP(n, 0, nx, box_constraints=True)
+        self.qp = _PROXQP.dense.QP(n, 0, self.n_in + nx, box_constraints=True)
+        self.qp_reduced = _PROXQP.dense.QP(n, 0, 2 * nx, box_constraints=True)
         for qp in (self.qp, self.qp_reduced):
-            s = qp.settings
-            s.eps_abs, s.eps_rel = self.settings.eps_abs, self.settings.eps_rel
-            s.max_iter, s.verbose = self.settings.max_iter, self.settings.verbose
-            s.max_iter_in = self.settings.max_iter_in
-            s.initial_guess = _PROXQP.InitialGuess.WARM_START
-        self.screening = self.settings.screening
-        self.row_tol = self.settings.row_tol
+            _configure(qp, s)
+        self._soft = None
+        self.screening = s.screening
+        self.row_tol = s.row_tol
         self.used_full = False
+        self.used_soft = False
+        self.slack = 0.0
         self._initialised = [False, False]
         self.x = np.zeros(n)
         self.G = np.zeros((self.n_in, n))
         self.E_free = np.zeros(self.n_in)
+        self.C_term = np.zeros((nx, n))
+        self._C_full = np.zeros((self.n_in + nx, n))
+        self._C_red = np.zeros((2 * nx, n))
 
     def set_terminal_weight(self, H: np.ndarray) -> None:
         """Use ``H`` [same units as Q] as the weight of the last predicted error."""
@@ -115,59 +124,79 @@ class CondensedQP:
         """Drop the last solution."""
         self.x = np.zeros(self.n)
 
-    def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray) -> None:
-        """Form ``G``, ``E_free`` and the objective for ``(A, B)``, the affine terms
-        ``D`` (shape (Np, nx), modified in place) and the initial error ``e0``."""
+    def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray,
+                 V_inv: np.ndarray | None = None) -> None:
+        """Form ``G``, ``E_free``, the terminal rows and the objective.
+
+        Parameters
+        ----------
+        A : ndarray, shape (Np, nx, nx)
+        B : ndarray, shape (Np, nx, nu)
+        D : ndarray, shape (Np, nx)
+            Stage models ``e_{j+1} = A_j e_j + B_j δu_j + D_j``.
+        e0 : ndarray, shape (nx,)
+        V_inv : ndarray, shape (nx, nx), optional
+            Rows of the terminal set (``C_f = V_inv G_{Np}``).
+        """
         nx, nu, Np = self.nx, self.nu, self.Np
-        P = self._pow
-        P[1] = A
-        k = 2
-        while k < Np:  # doubling: P[k : k + m] = P[0 : m] @ A^k
-            m = min(k, Np - k)
-            np.matmul(P[:m], P[k - 1] @ A, out=P[k : k + m])
-            k += m
-        # Psi: block (i, j) = A^(i-j) for i >= j, else 0
-        Psi = self._psi
-        np.take(P.reshape(-1), self._psi_idx, out=Psi)
-        # G = Psi blkdiag(B); E_free = Psi vec(D) with e0 folded into the first stage
-        G = (Psi.reshape(Np * nx * Np, nx) @ B).reshape(Np * nx, Np * nu)
-        D[0] += A @ e0
-        self.E_free = Psi @ D.ravel()
-        self.G = G
+        G = self.G
+        E = self.E_free
+        G[:nx, :nu] = B[0]
+        G[:nx, nu:] = 0.0
+        E[:nx] = A[0] @ e0 + D[0]
+        for i in range(1, Np):
+            r0, r1 = i * nx, (i + 1) * nx
+            np.matmul(A[i], G[r0 - nx : r0, : i * nu], out=G[r0:r1, : i * nu])
+            G[r0:r1, i * nu : (i + 1) * nu] = B[i]
+            G[r0:r1, (i + 1) * nu :] = 0.0
+            E[r0:r1] = A[i] @ E[r0 - nx : r0] + D[i]
         QG = np.matmul(self.Qstack, G.reshape(Np, nx, Np * nu)).reshape(Np * nx, Np * nu)
         self.H = G.T @ QG
         self.H += self.Rbar
-        self.g = QG.T @ self.E_free
+        self.g = QG.T @ E
+        if V_inv is not None:
+            np.matmul(V_inv, G[-nx:], out=self.C_term)
 
     def solve(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
-              warm_x: np.ndarray) -> tuple[bool, int]:
-        """Solve with state-row bounds ``l, u`` (shape (Np nx,)) and input box ``lb, ub``
-        (shape (Np nu,)), warm-started at the primal guess ``warm_x``.
+              warm_x: np.ndarray, lt: np.ndarray | None = None,
+              ut: np.ndarray | None = None) -> tuple[bool, int]:
+        """Solve with state-row bounds ``l, u`` (shape (Np nx,)), terminal-row bounds
+        ``lt, ut`` (shape (nx,); None: no terminal constraint) and the input box
+        ``lb, ub`` (shape (Np nu,)), warm-started at ``warm_x``.
 
         Constraint screening: the QP is first solved with only the last stage's rows
         (terminal set and final state bounds) and the input box, which is several times
         cheaper; if that solution satisfies every state row (within ``row_tol``) it is
         also the solution of the full QP, since a relaxation's optimum that is feasible
-        for the original problem is optimal for it. Otherwise the full QP is solved. A
-        dual guess shifted like the primal one slowed ProxQP down by orders of magnitude
-        in our tests, so the duals start from ProxQP's default.
+        for the original problem is optimal for it. Otherwise the full QP is solved.
 
         Returns ``(ok, iterations)``; ``ok`` means solved with a finite solution.
         :attr:`used_full` tells which QP gave the solution.
         """
         nx = self.nx
+        if lt is None:
+            lt = np.full(nx, -INF)
+            ut = np.full(nx, INF)
         iters = 0
+        G = self.G
         if self.screening:
-            ok, it = self._run(self.qp_reduced, 0, self.G[-nx:], l[-nx:], u[-nx:], lb, ub,
-                               warm_x)
+            C = self._C_red
+            C[:nx] = G[-nx:]
+            C[nx:] = self.C_term
+            ok, it = self._run(self.qp_reduced, 0, C, np.concatenate([l[-nx:], lt]),
+                               np.concatenate([u[-nx:], ut]), lb, ub, warm_x)
             iters += it
             if ok:
-                rows = self.G @ self.x
+                rows = G @ self.x
                 tol = self.row_tol
                 if bool(((rows >= l - tol) & (rows <= u + tol)).all()):
                     self.used_full = False
                     return True, iters
-        ok, it = self._run(self.qp, 1, self.G, l, u, lb, ub, warm_x)
+        C = self._C_full
+        C[: self.n_in] = G
+        C[self.n_in :] = self.C_term
+        ok, it = self._run(self.qp, 1, C, np.concatenate([l, lt]), np.concatenate([u, ut]),
+                           lb, ub, warm_x)
         self.used_full = True
         return ok, iters + it
 
@@ -182,6 +211,45 @@ class CondensedQP:
         ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
         if ok:
             self.x = res.x
+        return ok, int(res.info.iter)
+
+    def solve_soft(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                   warm_x: np.ndarray, row_scale: np.ndarray) -> tuple[bool, int]:
+        r"""Exact-penalty soft version: ``l − σ s ≤ G δU ≤ u + σ s``, ``s ≥ 0``, cost
+        ``+ ρ s`` with ``σ = row_scale`` (shape (Np nx,)). Feasible whenever the input box
+        is; when the hard QP is feasible and ``ρ`` exceeds its multipliers' norm, ``s = 0``
+        and the solutions agree. Sets :attr:`slack` (``s``, in units of ``σ``)."""
+        n, m = self.n, self.n_in
+        if self._soft is None:
+            self._soft = _PROXQP.dense.QP(n + 1, 0, 2 * m, box_constraints=True)
+            _configure(self._soft, self.settings)
+            self._soft_init = False
+        H = np.zeros((n + 1, n + 1))
+        H[:n, :n] = self.H
+        H[n, n] = 1e-6
+        g = np.concatenate([self.g, [self.settings.soft_penalty]])
+        C = np.zeros((2 * m, n + 1))
+        C[:m, :n] = self.G
+        C[:m, n] = -row_scale
+        C[m:, :n] = self.G
+        C[m:, n] = row_scale
+        lo = np.concatenate([np.full(m, -INF), l])
+        hi = np.concatenate([u, np.full(m, INF)])
+        lbs = np.concatenate([lb, [0.0]])
+        ubs = np.concatenate([ub, [INF]])
+        qp = self._soft
+        if not self._soft_init:
+            qp.init(H, g, None, None, C, lo, hi, lbs, ubs)
+            self._soft_init = True
+        else:
+            qp.update(H=H, g=g, C=C, l=lo, u=hi, l_box=lbs, u_box=ubs)
+        qp.solve(np.concatenate([warm_x, [0.0]]), None, None)
+        res = qp.results
+        ok = res.info.status == SOLVED and bool(np.isfinite(res.x).all())
+        if ok:
+            self.x = res.x[:n].copy()
+            self.slack = float(res.x[n])
+        self.used_soft = ok
         return ok, int(res.info.iter)
 
     def predicted_errors(self, dU: np.ndarray) -> np.ndarray:

@@ -27,8 +27,9 @@ class StepInfo:
     compute_time : float
         Wall time of ``step`` [s].
     qp_status : int
-        0: solved or no QP; 1: solved after relaxing the terminal set; 2: QP failed
-        and the fallback plan was applied.
+        0: solved or no QP; 1: solved without the terminal set (not yet reached, or
+        relaxed); 2: QP failed and the fallback plan was applied; 3: solved with soft
+        state constraints.
     qp_iter : int
         Solver iterations (0 without a QP).
     fallback : bool
@@ -42,6 +43,13 @@ class StepInfo:
     demand : ndarray or None
         The torque the control law asked for before clipping to the limits [N·m],
         shape (nv,) (a view, overwritten by the next step).
+    w_exit : bool
+        The one-step residual of the model fell outside the tube's disturbance set ``W``
+        (the tube's assumption did not hold over the last sample).
+    terminal : bool
+        The terminal set was enforced in this step's QP.
+    slack : float
+        Slack of the soft-constrained QP (0 unless ``qp_status == 3``).
     """
 
     compute_time: float = 0.0
@@ -52,6 +60,9 @@ class StepInfo:
     pred_error_nominal: float = float("nan")
     predicted: np.ndarray | None = None
     demand: np.ndarray | None = None
+    w_exit: bool = False
+    terminal: bool = False
+    slack: float = 0.0
 
 
 class Controller(ABC):

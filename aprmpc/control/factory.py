@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from .computed_torque import ComputedTorque
 from .controller import Controller
-from .mpc import APRMPC, LinearMPC
+from .mpc import APRMPC, LinearMPC, OffsetFreeMPC
 from .pid import PID, FairPID
 
 CONTROLLERS: dict[str, type[Controller]] = {
     "aprmpc": APRMPC,
     "mpc": LinearMPC,
+    "ofmpc": OffsetFreeMPC,
     "pid": PID,
     "pid-fair": FairPID,
     "ctc": ComputedTorque,

@@ -1,48 +1,62 @@
-r"""Linearised MPC, optionally adaptive and tube-robust: the paper's APRMPC and its MPC baseline.
+r"""Linearised MPC along the reference, optionally adaptive and tube-robust: APRMPC, the
+offset-free MPC and the paper's MPC baseline.
 
-One control step at time ``t`` with measured state ``x``:
+One control step at grid time ``t_k`` with measured state ``x``:
 
-1. **Reference horizon** ``x_r(t + jTs)`` and feedforward ``u_ff = RNEA(q_r, v_r, a_r)``
-   (:class:`~aprmpc.control.horizon.ReferenceHorizon`, shifted from the previous step).
-2. **Estimate** (adaptive only): the error ``e = x - x_r`` measured now updates the
-   estimator with the one-step prediction made at the previous step
-   (:class:`~aprmpc.control.estimator.GradientEstimator`).
-3. **Linearise** the model at ``(x_r(t), u_ff(t))`` with Pinocchio's analytic ABA
-   derivatives and **discretise** by zero-order hold, affine term included.
-4. **Model**: ``e⁺ = Â e + B̂ δu + D_j + d̂`` with ``Â = A + ΔÂ``, ``B̂ = B + ΔB̂``
-   (estimated corrections), ``D_j`` the affine term that carries the linearisation along
-   the moving reference, ``d̂`` the estimated bias.
-5. **QP** (:class:`~aprmpc.control.condensed_qp.CondensedQP`): condensed, with the state and
-   input constraints tightened along the tube (:mod:`aprmpc.control.tube`) and a terminal box
-   (:mod:`aprmpc.control.terminal`); warm-started from the shifted previous solution.
-6. **Check**: the terminal set is enforced when the previous plan's shifted candidate
-   (Theorem 2) ends inside it, otherwise the step is solved without it (status 1, counted);
-   a failed QP is retried without the terminal set; if that fails too, the shifted
-   previous plan plus the ancillary feedback is applied (the candidate of the paper's
-   Theorem 2), and the step is counted. Never NaN.
-7. **Apply** ``u = u_ff + δu*(0) + K_f (x - x̄)``; here the nominal initial state is the
-   measured one, ``x̄(k|k) = x(k)``, so the ancillary term acts in the tube's
-   tightening and in the fallback, where ``x̄`` is the previous prediction.
+1. **Estimate** (adaptive only): the sample ``x(k−1) → x(k)`` under the torque applied at
+   ``k−1`` updates the estimator — the arm's inertial parameters and a torque bias
+   (:class:`~aprmpc.control.inertial_estimator.InertialEstimator`, default), a bias alone
+   (offset-free MPC), or the paper's ``[ΔA ΔB]`` gradient law
+   (:class:`~aprmpc.control.estimator.GradientEstimator`). A new inertial estimate is
+   written into the controller's own Pinocchio model, so the feedforward and every
+   linearisation use it.
+2. **Model along the reference** (:class:`~aprmpc.control.model_table.ModelTable`): the
+   stage models ``e_{j+1} = A_j e_j + B_j δu_j + D_j`` of the linearisations at the
+   (projected) reference points ``k .. k+Np``, one new entry per step, and the
+   feedforward ``u_ff = RNEA_π̂(q_r, v_r, a_r) + b̂``.
+3. **QP** (:class:`~aprmpc.control.condensed_qp.CondensedQP`): condensed, state and input
+   constraints tightened along the tube (:mod:`~aprmpc.control.tube`), the terminal set
+   (:mod:`~aprmpc.control.terminal`), warm-started at Theorem 2's candidate (the shifted
+   plan ended by the terminal law).
+4. **Check**: the terminal set is enforced once the previous plan ended inside it (then,
+   with the residual in ``W``, the candidate keeps it feasible); a QP that fails with it is
+   re-solved without it (a relaxation, counted); a QP that fails without it is re-solved
+   with exact-penalty soft state constraints; only if that fails too the candidate of
+   Theorem 2 — the shifted plan plus the ancillary feedback — is applied (counted).
+5. **Apply** ``τ = clip(u_ff(k) + δu*(0))`` and predict ``x(k+1)`` for the next step's
+   residual check (``residual ∈ B̃ W`` is the tube's assumption; exits are counted).
+
+The nominal state is re-initialised at the measurement (Chisci, Rossiter & Zappa 2001):
+the ancillary law acts in the tightening, in the candidate (warm start and fallback) and
+in the terminal law, which is where the recursive-feasibility argument uses it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from .._validation import broadcast_vector
-from ..model.discretize import ZOHDiscretizer
+from ..exceptions import InfeasibleSettings
+from ..model.inertial import set_body_parameters
+from ..model.reference import ProjectedReference
+from .ancillary import InertiaShapedGain
 from .condensed_qp import CondensedQP, QPSettings
 from .controller import Controller
 from .estimator import GradientEstimator
-from .horizon import ReferenceHorizon
-from .terminal import lqr, terminal_box
-from .tube import tube_halfwidths
+from .inertial_estimator import InertialEstimator
+from .model_table import ModelTable
+from .terminal import ancillary_terminal_weight, lqr, terminal_set
+from .tube import TubeTerms, default_w_bound, ltv_inflation, torque_to_acceleration_bound
 
-QP_OK, QP_RELAXED, QP_FALLBACK = 0, 1, 2
+logger = logging.getLogger(__name__)
+
+QP_OK, QP_RELAXED, QP_FALLBACK, QP_SOFT = 0, 1, 2, 3
+ESTIMATORS = ("physical", "bias", "paper", "none")
 
 
 @dataclass
@@ -56,91 +70,151 @@ class MPCSettings:
     q_weight, v_weight : float or array_like, shape (nq,)
         Diagonal of ``Q`` on position [1/rad²] and velocity [s²/rad²] errors.
     r_weight : float or array_like, shape (nu,)
-        Diagonal of ``R`` on ``δu = u − u_ff`` [1/(N·m)²].
-    adaptive : bool
-        Run the estimator (APRMPC) or not (MPC baseline).
-    lam : float
-        The paper's λ: gradient gain of the ``[ΔA ΔB]`` estimate, normalised regressor.
-    bias_gain : float
-        Gain γ of the bias (affine-term) estimate, in [0, 1].
-    theta_radius : float
-        Projection radius of the scaled ``[ΔA ΔB]`` estimate, relative to the Frobenius
-        norm of the scaled nominal ``[A B]``.
+        Input weight. With ``r_per_inertia`` (default) it weighs ``δu_i / M_ii`` — the
+        acceleration the torque correction causes [s⁴/rad²] — so every joint and every arm
+        gets the same closed-loop bandwidth: ``R = diag(r_weight / M_ii²)`` with ``M`` at
+        the reference's start. Otherwise ``R = diag(r_weight)`` [1/(N·m)²].
+    r_per_inertia : bool
+        See ``r_weight``.
+    estimator : {"physical", "bias", "paper", "none"}
+        ``physical``: inertial parameters of the bodies in ``adapt`` plus a torque bias
+        (RLS with forgetting, physically consistent); ``bias``: the torque bias alone
+        (offset-free MPC); ``paper``: the paper's eq.-16 gradient law on ``[ΔA ΔB]`` (with
+        ``lam``, ``bias_gain``, ...); ``none``: no adaptation.
+    adapt : "last", "all" or tuple of int
+        Bodies whose inertial parameters adapt (Pinocchio joint indices, 1-based):
+        the last link (which carries any payload), every link, or the given ones.
+    param_memory, bias_memory : float
+        Forgetting memories ``T_π``, ``T_b`` [s] of the parameters and of the bias.
+    bias : bool
+        Estimate the torque bias (with ``estimator="physical"``).
     bias_bound : float
-        Bound of the bias as a fraction of the torque limits, mapped through ``|B|``.
-    x_scale_q, x_scale_v, u_scale : float
-        Regressor scales: 1 unit of the scaled regressor is this many rad, rad/s, and
-        this fraction of the torque limit.
+        Bound of the bias estimate, as a fraction of each torque limit.
+    mass_prior : float
+        Prior standard deviation of an adapted body's mass beyond its nominal mass, as a
+        fraction of the arm's total mass (how big a payload is plausible).
+    lam, bias_gain, theta_radius, x_scale_q, x_scale_v, u_scale : float
+        The paper's estimator (``estimator="paper"``): λ of eq. 16 on the normalised,
+        scaled regressor, the gain γ of its bias, the projection radius, and the regressor
+        scales (rad, rad/s, fraction of the torque limit).
     tube : bool
-        Tighten constraints by the tube of the error dynamics (APRMPC) or not (MPC).
-    w_bound : float or array_like
-        Half-widths of the torque disturbance set W [N·m]; a scalar is a fraction of each
-        torque limit when ``w_relative``. With adaptation the tube absorbs ``W ⊕ W`` (the
-        one-step error of the adapted model, ``w`` minus a bias learnt from past ``w``).
-    w_relative : bool
-        Read a scalar ``w_bound`` as a fraction of the torque limits.
-    feedback : {"velocity", "lqr"}
-        Ancillary gain ``K_f``: the paper's velocity-only ``[0 | -diag(J_i ω_f)]`` with the
-        effective inertias ``J_i = 1/(M⁻¹)_ii`` at the reference's start, or the LQR gain
-        of the terminal weight.
-    kf_bandwidth : float
-        ``ω_f`` of the velocity-only gain [rad/s].
+        Tighten the constraints by the tube of the error dynamics (APRMPC) or not.
+    w_bound : float or array_like or None
+        Half-widths ``ā`` of the disturbance set ``W`` [rad/s²] (a box of accelerations,
+        see :mod:`~aprmpc.control.tube`); None: the default of
+        :func:`~aprmpc.control.tube.default_w_bound`.
+    w_torque : float or array_like or None
+        A torque box [N·m] to use instead, mapped to accelerations over the reference.
+    kf_bandwidth, kf_ratio : float
+        Poles ``ω₁`` [rad/s] and ``ω₂ = ratio·ω₁`` of the ancillary closed loop.
     terminal_constraint : bool
-        Constrain the last predicted error to the terminal box.
-    terminal_input_share : float
-        Share of the (tightened) torque range the terminal LQR law may use.
+        Constrain the last predicted error to the terminal set.
+    terminal_weight : {"ancillary", "lqr"}
+        Terminal weight: A2 for the ancillary terminal law along the reference, or the DARE
+        at the reference's start.
+    terminal_share : float
+        Fraction of the largest admissible terminal set used.
+    certify_horizon : float
+        Length [s] of the reference over which the tube, the terminal set and the
+        reference's admissibility are checked at ``reset()``; later samples are checked as
+        they enter the horizon and counted in ``certificate_violations``.
     v_limit_share, q_limit_margin : float
-        Velocity constraint as a share of the URDF velocity limits; margin kept from
-        the URDF position limits [rad].
+        Velocity constraint as a share of the URDF velocity limits; margin kept from the
+        URDF position limits [rad].
+    reference_projection : bool
+        Bend the reference smoothly inside the position limits tightened by the tube and
+        the terminal set (:class:`~aprmpc.model.reference.ProjectedReference`).
+    projection_blend : float
+        Width [rad] of that bend.
+    terminal_position : float
+        Room [rad] kept for the terminal set's positions between the projected reference
+        and the tightened position limits (capped at a tenth of each joint's range).
+    soft_constraints : bool
+        When the hard QP fails, retry with exact-penalty soft state constraints before
+        falling back to the candidate.
+    refresh_tol : float
+        Recompute the model rows already in the horizon when the inertial estimate moved
+        by more than this fraction of its bodies' mass (and length) scales since they were
+        computed.
     qp : QPSettings
     """
 
     Np: int = 10
     q_weight: float | np.ndarray = 1e4
     v_weight: float | np.ndarray = 1e2
-    r_weight: float | np.ndarray = 1e-4
-    adaptive: bool = True
+    r_weight: float | np.ndarray = 0.01
+    r_per_inertia: bool = True
+    estimator: str = "physical"
+    adapt: str | tuple = "last"
+    param_memory: float = 1.0
+    bias_memory: float = 0.1
+    bias: bool = True
+    bias_bound: float = 0.1
+    mass_prior: float = 0.5
     lam: float = 0.01
     bias_gain: float = 0.5
     theta_radius: float = 0.5
-    bias_bound: float = 0.5
     x_scale_q: float = 0.01
     x_scale_v: float = 0.1
     u_scale: float = 0.1
     tube: bool = True
-    w_bound: float | np.ndarray = 0.01
-    w_relative: bool = True
-    feedback: str = "velocity"
+    w_bound: float | np.ndarray | None = None
+    w_torque: float | np.ndarray | None = None
     kf_bandwidth: float = 20.0
+    kf_ratio: float = 2.0
     terminal_constraint: bool = True
-    terminal_input_share: float = 0.5
+    terminal_weight: str = "ancillary"
+    terminal_share: float = 0.9
+    certify_horizon: float = 10.0
     v_limit_share: float = 1.0
     q_limit_margin: float = 0.0
+    reference_projection: bool = True
+    projection_blend: float = 0.1
+    terminal_position: float = 0.05
+    soft_constraints: bool = True
+    refresh_tol: float = 0.02
     qp: QPSettings | None = None
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad field."""
         if not (isinstance(self.Np, (int, np.integer)) and self.Np >= 1):
             raise ValueError(f"Np must be an integer >= 1, got {self.Np!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if not (np.isfinite(self.lam) and 0 < self.lam < 2):
             raise ValueError(f"lam must be in (0, 2) (eq. 17), got {self.lam}")
         if not 0 <= self.bias_gain <= 1:
             raise ValueError(f"bias_gain must be in [0, 1], got {self.bias_gain}")
-        if self.feedback not in ("velocity", "lqr"):
-            raise ValueError(f"feedback must be 'velocity' or 'lqr', got {self.feedback!r}")
-        for name in ("kf_bandwidth", "theta_radius", "x_scale_q", "x_scale_v", "u_scale"):
+        if self.terminal_weight not in ("ancillary", "lqr"):
+            raise ValueError("terminal_weight must be 'ancillary' or 'lqr', "
+                             f"got {self.terminal_weight!r}")
+        for name in ("kf_bandwidth", "theta_radius", "x_scale_q", "x_scale_v", "u_scale",
+                     "param_memory", "bias_memory", "certify_horizon", "projection_blend",
+                     "terminal_position", "v_limit_share", "refresh_tol"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be > 0, got {val}")
-        wb = np.asarray(self.w_bound, dtype=float)
-        if not (np.all(np.isfinite(wb)) and np.all(wb >= 0)):
-            raise ValueError(f"w_bound must be finite and >= 0, got {self.w_bound}")
-        if not 0 < self.terminal_input_share <= 1:
-            raise ValueError("terminal_input_share must be in (0, 1]")
+        for name in ("bias_bound", "mass_prior", "q_limit_margin"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val >= 0):
+                raise ValueError(f"{name} must be >= 0, got {val}")
+        if not (np.isfinite(self.kf_ratio) and self.kf_ratio > 1):
+            raise ValueError(f"kf_ratio must be > 1, got {self.kf_ratio}")
+        for name in ("w_bound", "w_torque"):
+            val = getattr(self, name)
+            if val is not None:
+                arr = np.asarray(val, dtype=float)
+                if not (np.all(np.isfinite(arr)) and np.all(arr >= 0)):
+                    raise ValueError(f"{name} must be finite and >= 0, got {val}")
+        if not 0 < self.terminal_share <= 1:
+            raise ValueError(f"terminal_share must be in (0, 1], got {self.terminal_share}")
+        rw = np.asarray(self.r_weight, dtype=float)
+        if not (np.all(np.isfinite(rw)) and np.all(rw > 0)):
+            raise ValueError(f"r_weight must be > 0, got {self.r_weight}")
 
 
 class RobustAdaptiveMPC(Controller):
-    """Adaptive, tube-robust linearised MPC on dense ProxQP.
+    """Adaptive, tube-robust MPC on the linearisations along the reference, dense ProxQP.
 
     Parameters
     ----------
@@ -150,7 +224,14 @@ class RobustAdaptiveMPC(Controller):
         Sampling time [s].
     settings : MPCSettings, optional
     **overrides
-        Fields of :class:`MPCSettings` to change, e.g. ``Np=20, lam=0.1``.
+        Fields of :class:`MPCSettings` to change, e.g. ``Np=20, estimator="bias"``.
+
+    Raises
+    ------
+    InfeasibleSettings
+        At construction/``reset()``, when the tube or the terminal set leave no admissible
+        state or input along the reference; the message names the joint, the time and
+        the setting to change.
     """
 
     name = "aprmpc"
@@ -167,255 +248,572 @@ class RobustAdaptiveMPC(Controller):
         self.cfg = s
         n, nx, Np = self.nv, self.nx, s.Np
         self.Np = Np
+        self.model = robot.model.copy()  # the controller's own model (estimates go here)
+        q_start = self.reference(0.0)[0]
+        self.M_start = robot.mass_matrix(q_start)
+        Mii = np.diag(self.M_start)
         self.Q = np.diag(np.concatenate([broadcast_vector(s.q_weight, n, "q_weight"),
                                          broadcast_vector(s.v_weight, n, "v_weight")]))
-        self.R = np.diag(broadcast_vector(s.r_weight, n, "r_weight"))
-        if np.any(np.diag(self.Q) < 0) or np.any(np.diag(self.R) <= 0):
-            raise ValueError("q_weight, v_weight must be >= 0 and r_weight > 0")
-        self.horizon = ReferenceHorizon(robot, self.reference, self.Ts, Np)
-        self.zoh = ZOHDiscretizer(nx, n, self.Ts)
+        r = broadcast_vector(s.r_weight, n, "r_weight")
+        self.R = np.diag(r / Mii**2 if s.r_per_inertia else r)
+        if np.any(np.diag(self.Q) < 0):
+            raise ValueError("q_weight, v_weight must be >= 0")
+        self.gain = InertiaShapedGain(n, self.Ts, s.kf_bandwidth, s.kf_ratio)
         self.qp = CondensedQP(nx, n, Np, self.Q, self.R, s.qp or QPSettings())
-        wb = np.asarray(s.w_bound, dtype=float)
-        self.w_bar = (broadcast_vector(wb, n, "w_bound") * (self.tau_max if s.w_relative
-                                                            and wb.ndim == 0 else 1.0))
         self.x_lo = np.concatenate([robot.q_min + s.q_limit_margin, -s.v_limit_share * robot.v_max])
         self.x_hi = np.concatenate([robot.q_max - s.q_limit_margin, s.v_limit_share * robot.v_max])
-        self._phi_scale = np.concatenate([np.full(n, 1 / s.x_scale_q), np.full(n, 1 / s.x_scale_v),
-                                          1.0 / (s.u_scale * self.tau_max)])
+        self.bias_max = s.bias_bound * self.tau_max
+        self._adapt_ids = self._adapted_joints(s.adapt) if s.estimator == "physical" else ()
         self.reset()
 
     # --------------------------------------------------------------- set-up per run
+    def _adapted_joints(self, adapt) -> tuple[int, ...]:
+        nj = self.model.njoints
+        if adapt == "last":
+            return (nj - 1,)
+        if adapt == "all":
+            return tuple(range(1, nj))
+        ids = tuple(int(j) for j in np.atleast_1d(adapt))
+        if not ids or any(not 1 <= j < nj for j in ids):
+            raise ValueError(f"adapt must be 'last', 'all' or joint indices in 1..{nj - 1}, "
+                             f"got {adapt!r}")
+        return tuple(sorted(set(ids)))
+
+    def _w_bound(self, Minv_samples: np.ndarray) -> np.ndarray:
+        s, n = self.cfg, self.nv
+        if not s.tube:
+            return np.zeros(n)
+        if s.w_torque is not None:
+            return torque_to_acceleration_bound(broadcast_vector(s.w_torque, n, "w_torque"),
+                                                Minv_samples)
+        if s.w_bound is not None:
+            return broadcast_vector(s.w_bound, n, "w_bound")
+        return default_w_bound(self.tau_max, self.robot.mass_matrix(self.robot.q_home))
+
     def reset(self, t0: float = 0.0) -> None:
-        """Reset estimator, warm start and terminal/tube ingredients at the reference's
-        start ``t0`` (linearised there)."""
+        """Reset the estimator, the model, the warm start, and recompute and certify the
+        tube, the terminal set and the reference projection from ``t0``."""
         super().reset(t0)
         s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
-        self.horizon.reset(t0)
-        self.horizon.update(t0)
-        Xr, Uff = self.horizon.X, self.horizon.U
-        A_l, B_l = self.robot.linearize(Xr[0, :n], Xr[0, n:], Uff[0], check=False)
-        A, B, _ = self.zoh(A_l, B_l)
-        A, B = A.copy(), B.copy()
-        # ancillary feedback K_f
-        H, K_lqr = lqr(A, B, self.Q, self.R)
-        if s.feedback == "lqr":
-            K_f = K_lqr
-        else:
-            # effective inertia 1/(M^-1)_ii: with M_ii the coupled arm's velocity loop
-            # (eigenvalues of M^-1 diag(M) up to ~7 on the paper's arm) went unstable
-            J = 1.0 / np.diag(np.linalg.inv(self.robot.mass_matrix(Xr[0, :n])))
-            K_f = np.hstack([np.zeros((n, n)), -np.diag(J * s.kf_bandwidth)])
-            rho = float(np.max(np.abs(np.linalg.eigvals((A + B @ K_f)[n:, n:]))))
-            if rho >= 1.0:
-                raise ValueError(
-                    f"the velocity-only ancillary gain is unstable (spectral radius {rho:.3f} "
-                    f"of its velocity loop): lower kf_bandwidth ({s.kf_bandwidth} rad/s) or Ts "
-                    f"({self.Ts} s), or use feedback='lqr'")
-        self.K_f, self.K_lqr, self.H = K_f, K_lqr, H
-        self.qp.set_terminal_weight(H)
-        # tube tightening
-        if s.tube:
-            # With adaptation the model's one-step error is w minus a bias learnt from past
-            # w, so for w in W it lies in W ⊕ W: the tube absorbs twice the half-widths.
-            w_tube = self.w_bar * (2.0 if s.adaptive else 1.0)
-            xt, ut = tube_halfwidths(A + B @ K_f, B, w_tube, K_f, Np)
-        else:
-            xt, ut = np.zeros((Np + 1, nx)), np.zeros((Np + 1, n))
-        self.x_tight, self.u_tight = xt, ut
-        self._x_lo = self.x_lo + xt[1:]  # (Np, nx), stages 1..Np
-        self._x_hi = self.x_hi - xt[1:]
-        self._u_hi = self.tau_max - ut[:Np]  # (Np, nu), stages 0..Np-1
-        if np.any(self._x_lo >= self._x_hi) or np.any(self._u_hi <= 0):
-            raise ValueError("the tube tightening leaves no admissible state or input: "
-                             "reduce w_bound or raise the limits")
-        u_margin = s.terminal_input_share * self._u_hi[-1]
-        v_range = self._x_hi[-1, n:] - self._x_lo[-1, n:]
-        x_margin = np.concatenate([np.full(n, np.inf), 0.5 * v_range])
-        self.terminal_halfwidth, self.terminal_alpha = terminal_box(H, K_lqr, u_margin, x_margin)
-        # estimator on the scaled regressor phi = [e; du] * phi_scale
-        theta_nom = np.hstack([A, B]) / self._phi_scale
-        bias_bound = np.abs(B) @ (s.bias_bound * self.tau_max)
-        self.estimator = GradientEstimator(
-            np.zeros((nx, nx + n)), s.lam, normalize=True,
-            theta_radius=s.theta_radius * float(np.linalg.norm(theta_nom)),
-            bias_gain=s.bias_gain, bias_bound=bias_bound) if s.adaptive else None
+        self.t0 = float(t0)
+        for j in range(1, self.model.njoints):
+            self.model.inertias[j] = self.robot.model.inertias[j]
+        g = self.gain
+        # 1. W (a torque box is mapped to accelerations over the raw reference)
+        M_check = max(round(s.certify_horizon / self.Ts), Np + 1)
+        stride = max(1, M_check // 200)
+        Minv = None
+        if s.tube and s.w_torque is not None:
+            probe = ModelTable(self.model, self.reference, self.Ts, Np, g, np.zeros(n))
+            probe.reset(t0)
+            Minv = []
+            for m in range(0, M_check, stride):
+                probe.ensure(m)
+                Minv.append(probe.Minv[probe.rows(m, 1)][0].copy())
+            Minv = np.array(Minv)
+        self.a_bar = self._w_bound(Minv)
+        # 2. the table along the (projected) reference; certify it and fix the tube
+        cols = None
+        if self._adapt_ids:
+            from ..model.inertial import body_columns
+
+            cols = body_columns(self._adapt_ids)
+        span = self.robot.q_max - self.robot.q_min
+        self._term_q = np.minimum(s.terminal_position, 0.1 * span)
+        a_guess = 1.2 * self.a_bar
+        for _attempt in range(3):
+            self.ref_internal = self.reference
+            if s.reference_projection:
+                hq = (TubeTerms(g, a_guess).hx_inf[:n] if s.tube and np.any(a_guess > 0)
+                      else np.zeros(n))
+                self._proj_margin = 1.5 * hq
+                lo = self.x_lo[:n] + self._proj_margin + self._term_q
+                hi = self.x_hi[:n] - self._proj_margin - self._term_q
+                if np.any(lo >= hi):
+                    j = int(np.argmin(hi - lo))
+                    raise InfeasibleSettings(
+                        f"joint {j + 1}: the tube ({hq[j]:.3g} rad) and the terminal set "
+                        f"({self._term_q[j]:.3g} rad) leave no admissible position inside "
+                        "the limits; reduce w_bound or terminal_position")
+                self.ref_internal = ProjectedReference(self.reference, lo, hi,
+                                                       np.full(n, s.projection_blend))
+            self.table = ModelTable(self.model, self.ref_internal, self.Ts, Np, g,
+                                    self.a_bar, cols)
+            self.table.reset(t0)
+            self._certify(M_check, stride)
+            if not s.reference_projection or np.all(self.hx[-1, :n] <= self._proj_margin):
+                break
+            a_guess = 1.5 * self.a_eff_cert  # the projection assumed too small a tube
+        self.table.tube = self.tube
+        self.table.reset(t0)
+        # 4. estimator
+        self._make_estimator()
         self.qp.reset()
-        self._have_prev = False
+        self._k_prev = None
+        self._x_prev = None
+        self._tau_prev = None
+        self._x_pred = None
+        self._x_pred_nom = None
         self._phi = np.zeros(nx + n)
-        self._pred_nom = np.zeros(nx)
-        self.last_plan = np.zeros((Np, n))  # last solved plan dU, for the fallback
+        self.last_dU = np.zeros(Np * n)
         self._plan_E = np.zeros((Np, nx))
         self._plan_end = np.zeros(nx)
-        self._plan_qp = None
+        self._plan_age = Np
         self._warm = np.zeros(Np * n)
-        self._AK_lqr = A + B @ K_lqr
         self._terminal_next = False
         self.timings = np.zeros(len(self.PHASES))
-        self._plan_age = Np
         self.fallbacks = 0
         self.relaxations = 0
-        self.last_dU = np.zeros(Np * n)
+        self.soft_solves = 0
+        self.w_exits = 0
+        self.certificate_violations = 0
+        self._certified_upto = self.table.end
+        self._pi_tab = self.inertial.pi.copy() if self.inertial is not None else None
+        if self._adapt_ids:
+            self._pi_scale = np.concatenate([
+                b.m_ref * np.array([1.0] + [b.length] * 3 + [b.length**2] * 6)
+                for b in self.inertial.bodies])
+        self.last_accel_residual = np.zeros(n)
+
+    def _certify(self, M_check: int, stride: int) -> None:
+        """Check the ancillary loop, the tube, the reference's admissibility and the
+        terminal set over ``M_check`` samples from ``t0``; set the tightening, the tube
+        (:attr:`tube`, :attr:`hx`, :attr:`eps`) and the terminal ingredients."""
+        s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
+        g, tab = self.gain, self.table
+        samples = []  # copies: the table slides while it is filled
+        dA = np.zeros((nx, nx))
+        dB = np.zeros(nx)
+        a_eff = np.zeros(n)
+        dres = np.zeros(nx)
+        for m in range(0, M_check):
+            tab.ensure(m)
+            r = m - tab.base
+            rho = tab.rho[r]
+            if rho >= 1.0:
+                raise InfeasibleSettings(
+                    f"the ancillary closed loop is not Schur at t = {self.t0 + m * self.Ts:.3f} s "
+                    f"(spectral radius {rho:.4f}); lower kf_bandwidth or Ts")
+            np.maximum(dA, tab.delta_A[r], out=dA)
+            np.maximum(dB, tab.delta_B[r], out=dB)
+            a_eff = np.maximum(a_eff, tab.a_eff[r])
+            dres = np.maximum(dres, np.abs(g.V_inv @ tab.D_res[r]))
+            if m % stride == 0:
+                samples.append({"t": self.t0 + m * self.Ts, "xr": tab.xr[r].copy(),
+                                "K": tab.K[r].copy(), "u": tab.u[r].copy(),
+                                "v_term": tab.v_term[r].copy(),
+                                "AK": tab.A[r] + tab.B[r] @ tab.K[r]})
+        # certified bounds, with a margin for the points not checked
+        self.a_eff_cert = 1.1 * a_eff
+        tube = (TubeTerms(g, self.a_eff_cert)
+                if s.tube and np.any(self.a_bar > 0) else None)
+        self.tube = tube
+        hx_ideal = tube.stage_x(Np) if tube is not None else np.zeros((Np + 1, nx))
+        for smp in samples:
+            smp["u_tight"] = (tube.input_terms(smp["K"], Np)[Np] if tube is not None
+                              else np.zeros(n))
+        self.delta_A_cert = 1.25 * dA + 1e-12
+        self.delta_B_cert = 1.25 * dB + 1e-15
+        lam = np.abs(g.poles)
+        z_bar = tube.z_bar if tube is not None else np.zeros(nx)
+        if tube is None:
+            self.delta_B_cert = np.zeros(nx)
+        try:
+            self.eps = ltv_inflation(z_bar, lam, self.delta_A_cert, self.delta_B_cert)
+        except ValueError as exc:
+            raise InfeasibleSettings(str(exc)) from exc
+        V_abs = np.abs(g.V)
+        infl = V_abs @ self.eps
+        self.hx = hx_ideal + np.where(np.arange(Np + 1)[:, None] > 0, infl, 0.0)
+        self._x_lo_t = self.x_lo + self.hx[1:]
+        self._x_hi_t = self.x_hi - self.hx[1:]
+        if np.any(self._x_lo_t >= self._x_hi_t):
+            j, i = np.unravel_index(int(np.argmin(self._x_hi_t - self._x_lo_t)),
+                                    self._x_hi_t.shape)
+            kind, joint = ("position", i + 1) if i < n else ("velocity", i - n + 1)
+            raise InfeasibleSettings(
+                f"joint {joint}: the tube leaves no admissible {kind} at stage {j + 1} "
+                f"(tightening {self.hx[j + 1, i]:.3g} of a range "
+                f"{self.x_hi[i] - self.x_lo[i]:.3g}); reduce w_bound or raise kf_bandwidth")
+        self._u_infl = np.zeros(n)  # |K V| 1 ε, added per entry below
+        # reference admissibility at the last stage (the tightest) and the terminal data
+        hN = self.hx[Np]
+        KV, U_margin = [], []
+        state_margin = np.full(nx, np.inf)
+        self.inadmissible = 0
+        for smp in samples:
+            xr, K = smp["xr"], smp["K"]
+            ut = smp["u_tight"] + np.abs(K @ g.V) @ self.eps
+            raw_u = self.tau_max - np.abs(smp["u"] + smp["v_term"])
+            raw_v = self.x_hi[n:] - np.abs(xr[n:])
+            tight_u = raw_u - ut - self.bias_max * (s.estimator in ("physical", "bias"))
+            tight_v = raw_v - hN[n:]
+            t_m = smp["t"]
+            for kind, raw, tight in (("torque", raw_u, tight_u), ("velocity", raw_v, tight_v)):
+                bad = (raw > 0) & (tight <= 0)
+                if bad.any():
+                    j = int(np.argmax(bad))
+                    raise InfeasibleSettings(
+                        f"joint {j + 1}: at t = {t_m:.3f} s the reference's {kind} is "
+                        f"admissible but not after the tube's tightening at stage {Np} "
+                        f"(margin {tight[j]:.3g}); reduce w_bound or bias_bound, or raise "
+                        "kf_bandwidth")
+            if np.any(raw_u <= 0) or np.any(raw_v <= 0):
+                self.inadmissible += 1  # the reference itself leaves U or X here
+                continue
+            KV.append(np.abs(K @ g.V))
+            U_margin.append(tight_u)
+            pos = np.minimum(self.x_hi[:n] - hN[:n] - xr[:n], xr[:n] - self.x_lo[:n] - hN[:n])
+            state_margin = np.minimum(state_margin, np.concatenate([pos, tight_v]))
+        if self.inadmissible:
+            logger.warning("%s: the reference leaves the torque or velocity limits at %d of %d "
+                           "checked points; the controller follows its admissible part",
+                           self.name, self.inadmissible, len(samples))
+        self._tight_slack = hN
+        # terminal set
+        if s.terminal_constraint and KV:
+            if tube is not None:
+                c = (np.abs(np.linalg.matrix_power(np.diag(g.poles), Np - 1) @ g.V_inv
+                            @ g.B_tilde) @ self.a_eff_cert) + self.eps
+            else:
+                c = self.eps.copy()
+            self.terminal = terminal_set(g, c, dres * 1.25, self.delta_A_cert, state_margin,
+                                         np.array(KV), np.array(U_margin), s.terminal_share)
+        else:
+            self.terminal = None
+        # terminal weight
+        AK = np.array([smp["AK"] for smp in samples])
+        Ks = np.array([smp["K"] for smp in samples])
+        if s.terminal_weight == "ancillary":
+            self.H, self.terminal_gamma = ancillary_terminal_weight(g, self.Q, self.R, Ks, AK)
+        else:
+            tab.ensure(0)
+            r0 = tab.rows(0, 1).start
+            self.H, _ = lqr(tab.A[r0], tab.B[r0], self.Q, self.R)
+            self.terminal_gamma = float("nan")
+        self.qp.set_terminal_weight(self.H)
+
+    def _make_estimator(self) -> None:
+        s, n = self.cfg, self.nv
+        self.estimator = None  # the paper's law
+        self.inertial = None   # inertial parameters and/or bias
+        if s.estimator == "paper":
+            tab = self.table
+            r0 = tab.rows(tab.base, 1).start
+            A, B = tab.A[r0], tab.B[r0]
+            self._phi_scale = np.concatenate([np.full(n, 1 / s.x_scale_q),
+                                              np.full(n, 1 / s.x_scale_v),
+                                              1.0 / (s.u_scale * self.tau_max)])
+            theta_nom = np.hstack([A, B]) / self._phi_scale
+            bias_bound = np.abs(B) @ (s.bias_bound * self.tau_max)
+            self.estimator = GradientEstimator(
+                np.zeros((self.nx, self.nx + n)), s.lam, normalize=True,
+                theta_radius=s.theta_radius * float(np.linalg.norm(theta_nom)),
+                bias_gain=s.bias_gain, bias_bound=bias_bound)
+        elif s.estimator in ("physical", "bias"):
+            ids = self._adapt_ids if s.estimator == "physical" else ()
+            Mii = np.diag(self.robot.mass_matrix(self.robot.q_home))
+            total = sum(self.robot.model.inertias[j].mass for j in range(1, self.model.njoints))
+            prior = np.array([self.robot.model.inertias[j].mass + s.mass_prior * total
+                              for j in ids])
+            length = np.array([self._body_length(j) for j in ids])
+            self.inertial = InertialEstimator(
+                self.robot.model, ids, self.Ts, memory=s.param_memory,
+                bias=s.bias or s.estimator == "bias", bias_memory=s.bias_memory,
+                bias_bound=self.bias_max, noise=Mii * 1.0, prior_mass=prior,
+                length=length, bias_prior=self.bias_max)
+
+    def _body_length(self, j: int) -> float:
+        """Length scale [m] of body ``j``: the farthest of its centre of mass (×2), the
+        placements of its child joints and of its frames."""
+        model = self.robot.model
+        ell = 2.0 * float(np.linalg.norm(model.inertias[j].lever))
+        for k in range(1, model.njoints):
+            if model.parents[k] == j:
+                ell = max(ell, float(np.linalg.norm(model.jointPlacements[k].translation)))
+        for f in model.frames:
+            if f.parentJoint == j:
+                ell = max(ell, float(np.linalg.norm(f.placement.translation)))
+        return max(ell, 0.05)
 
     # --------------------------------------------------------------- the step
     #: names of the phases timed in :attr:`timings` [s] at every step
-    PHASES = ("horizon", "estimator", "linearize", "discretize", "qp_update", "qp_solve",
-              "output")
+    PHASES = ("estimator", "model", "qp_update", "qp_solve", "output")
+
+    def _grid_index(self, t: float) -> int:
+        k = round((t - self.t0) / self.Ts)
+        if k < 0 or abs(t - self.t0 - k * self.Ts) > 1e-6 * self.Ts + 1e-12 * abs(t):
+            raise ValueError(
+                f"t = {t!r} s is not on the controller's sampling grid t0 + k·Ts "
+                f"(t0 = {self.t0}, Ts = {self.Ts}); call reset(t0) first")
+        return k
 
     def _step(self, t, x):
-        n, nx, Np = self.nv, self.nx, self.Np
+        s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
         info = self.info
         clock = time.perf_counter
         tm = self.timings
-        t0 = clock()
-        hz = self.horizon
-        hz.update(t)
-        Xr, Uff = hz.X, hz.U
+        c0 = clock()
+        k = self._grid_index(t)
+        tab = self.table
+        consecutive = self._k_prev is not None and k == self._k_prev + 1
+        # 1. estimator and residual check with the sample k-1 -> k
+        info.w_exit = False
+        if consecutive:
+            r_pred = x - self._x_pred
+            info.pred_error = float(np.sqrt(r_pred @ r_pred))
+            r_nom = x - self._x_pred_nom
+            info.pred_error_nominal = float(np.sqrt(r_nom @ r_nom))
+            acc = self._Minv_prev @ np.linalg.solve(self._Bv_prev, r_pred[n:])
+            self.last_accel_residual = acc
+            if self.tube is not None and np.any(np.abs(acc) > self.a_bar * (1 + 1e-9)):
+                info.w_exit = True
+                self.w_exits += 1
+            if self.inertial is not None:
+                self.inertial.update(self._x_prev, x, self._tau_prev)
+                if self._adapt_ids:
+                    self._push_estimate(k)
+            elif self.estimator is not None:
+                self.estimator.update(self._phi, x - self._x_pred_paper)
+        c1 = clock()
+        # 2. model along the reference
+        tab.ensure(k)
+        self._check_new_entries()
+        rows = tab.rows(k, Np)
+        r0 = rows.start
+        A, B, D = tab.A[rows], tab.B[rows], tab.D[rows]
+        Xr = tab.xr[r0 : r0 + Np + 1]
+        Uff = self._feedforward(rows)
         e0 = x - Xr[0]
-        t1 = clock()
-        # 2. estimator: the prediction of e(k) made at step k-1
-        est = self.estimator
-        if self._have_prev:
-            y = e0 - self._pred_nom
-            info.pred_error_nominal = float(np.sqrt(y @ y))
-            if est is not None:
-                err = est.update(self._phi, y)
-                info.pred_error = float(np.sqrt(err @ err))
-            else:
-                info.pred_error = info.pred_error_nominal
-        t2 = clock()
-        # 3. linearise at the reference point and discretise with the affine term
-        x_r0, u_ff0 = Xr[0], Uff[0]
-        A_l, B_l = self.robot.linearize(x_r0[:n], x_r0[n:], u_ff0, check=False)
-        c = np.concatenate([x_r0[n:], hz.Acc[0]]) - A_l @ x_r0 - B_l @ u_ff0
-        t3 = clock()
-        A, B, d0 = self.zoh(A_l, B_l, c)
-        t4 = clock()
-        D = Xr[:-1] @ A.T + Uff @ B.T + d0 - Xr[1:]  # affine term of each stage
-        # one-step nominal prediction of e(k+1) without du (for the next estimator update)
-        pred_free = A @ e0 + D[0]
-        B_nom = B
-        # 4. estimated model
-        if est is not None:
+        if self.estimator is not None:
+            est = self.estimator
             dtheta = est.theta * self._phi_scale
             A = A + dtheta[:, :nx]
             B = B + dtheta[:, nx:]
-            D += est.bias
-        # 5. QP data
+            D = D + est.bias
+        c2 = clock()
+        # 3. QP data
         qp = self.qp
-        qp.condense(A, B, D, e0)
+        term = self.terminal
+        qp.condense(A, B, D, e0, term.V_inv if term is not None else None)
         E_free = qp.E_free
         ref_next = Xr[1:].ravel()
-        l = self._x_lo.ravel() - ref_next - E_free
-        u = self._x_hi.ravel() - ref_next - E_free
+        l = self._x_lo_t.ravel() - ref_next - E_free
+        u = self._x_hi_t.ravel() - ref_next - E_free
+        if self.tube is not None:
+            u_hi = self.tau_max - tab.u_tight[r0 + np.arange(Np), np.arange(Np)] - self._u_eps(rows)
+        else:
+            u_hi = np.broadcast_to(self.tau_max, (Np, n))
         uff = Uff.ravel()
-        lb = -self._u_hi.ravel() - uff
-        ub = self._u_hi.ravel() - uff
-        terminal = self.cfg.terminal_constraint and self._terminal_next
-        if terminal:
-            bf, Ef = self.terminal_halfwidth, E_free[-nx:]
-            lt, ut = l[-nx:].copy(), u[-nx:].copy()
-            l[-nx:] = np.maximum(lt, -bf - Ef)
-            u[-nx:] = np.minimum(ut, bf - Ef)
-        # warm start: the previous plan shifted, ended by the terminal law (Theorem 2)
+        lb = -u_hi.ravel() - uff
+        ub = u_hi.ravel() - uff
+        enforce = term is not None and self._terminal_next
+        lt = ut = None
+        if enforce:
+            zf = term.V_inv @ E_free[-nx:]
+            lt, ut = -term.beta - zf, term.beta - zf
         warm = self._warm
         warm[:-n] = self.last_dU[n:]
-        warm[-n:] = self.K_lqr @ self._plan_end
-        t5 = clock()
-        ok, iters = qp.solve(l, u, lb, ub, warm)
-        status = QP_OK if terminal or not self.cfg.terminal_constraint else QP_RELAXED
-        if not ok and terminal:
-            l[-nx:], u[-nx:] = lt, ut
+        rl = tab.rows(k + Np - 1, 1).start
+        warm[-n:] = tab.K[rl] @ self._plan_end + tab.v_term[rl]
+        c3 = clock()
+        # 4. solve, relax, soften, fall back
+        ok, iters = qp.solve(l, u, lb, ub, warm, lt, ut)
+        status = QP_OK
+        if not ok and enforce:
             ok, it2 = qp.solve(l, u, lb, ub, warm)
             iters += it2
             status = QP_RELAXED
-        t6 = clock()
+        elif term is not None and not enforce:
+            status = QP_RELAXED
+        if not ok and s.soft_constraints:
+            ok, it3 = qp.solve_soft(l, u, lb, ub, warm, self._row_scale())
+            iters += it3
+            if ok:
+                status = QP_SOFT
+                self.soft_solves += 1
+        info.slack = qp.slack if status == QP_SOFT else 0.0
+        c4 = clock()
         if ok:
             dU = qp.x
             du0 = dU[:n]
             self.last_dU[:] = dU
-            self.last_plan[:] = dU.reshape(Np, n)
-            self._plan_qp = (qp.G, qp.E_free)  # the plan's prediction, evaluated lazily
+            self._plan_qp = (qp.G.copy(), qp.E_free.copy())
             self._plan_E = None
             self._plan_age = 0
             info.fallback = False
             e_end = qp.terminal_error(dU)
             self._plan_end = e_end
-            # enforce the terminal set next step only if the shifted candidate keeps it
-            self._terminal_next = bool(
-                (np.abs(self._AK_lqr @ e_end) <= self.terminal_halfwidth).all())
+            self._terminal_next = term is not None and term.contains(e_end)
         else:
-            du0 = self._fallback(e0)
+            du0 = self._fallback(k, e0)
             status = QP_FALLBACK
             self.fallbacks += 1
             info.fallback = True
             self._terminal_next = False
         self.relaxations += status == QP_RELAXED
-        tau = self._clip(u_ff0 + du0)
-        du_applied = tau - u_ff0
-        # 7. for the next step's estimator update: the nominal one-step prediction
-        #    of e(k+1) (ZOH model without the estimate) and the scaled regressor
-        self._pred_nom = pred_free + B_nom @ du_applied
-        phi = self._phi
-        phi[:nx] = e0
-        phi[nx:] = du_applied
-        phi *= self._phi_scale
-        self._have_prev = True
+        info.terminal = bool(enforce and status == QP_OK)
+        tau = self._clip(Uff[0] + du0)
+        # 5. one-step prediction for the next residual check
+        du_applied = tau - Uff[0]
+        pred = Xr[1] + A[0] @ e0 + B[0] @ du_applied + D[0]
+        self._x_pred = pred
+        if self.inertial is not None:
+            self._x_pred_nom = pred + B[0] @ (Uff[0] - self._feedforward_nominal(r0))
+        else:
+            self._x_pred_nom = pred
+        self._x_pred_paper = pred
+        self._Bv_prev = B[0][n:].copy()
+        self._Minv_prev = tab.Minv[r0].copy()
+        if self.estimator is not None:
+            phi = self._phi
+            phi[:nx] = e0
+            phi[nx:] = du_applied
+            phi *= self._phi_scale
+            self._x_pred_paper = pred - self.estimator.predict(phi)
+            self._x_pred_nom = Xr[1] + tab.A[r0] @ e0 + tab.B[r0] @ du_applied + tab.D[r0]
+        self._k_prev, self._x_prev, self._tau_prev = k, x.copy(), tau.copy()
         info.qp_status = status
         info.qp_iter = iters
-        t7 = clock()
-        tm[0], tm[1], tm[2], tm[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
-        tm[4], tm[5], tm[6] = t5 - t4, t6 - t5, t7 - t6
+        c5 = clock()
+        tm[0], tm[1], tm[2], tm[3], tm[4] = c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4
         return tau
 
-    def _fallback(self, e0: np.ndarray) -> np.ndarray:
-        """Shifted previous plan plus ``K_f (e - ē)`` (paper Theorem 2's candidate)."""
+    # --------------------------------------------------------------- helpers
+    def _feedforward(self, rows: slice) -> np.ndarray:
+        """``u_ff`` of the rows with the current estimate, shape (Np, nv)."""
+        tab = self.table
+        inertial = self.inertial
+        if inertial is None:
+            return tab.u[rows]
+        if self._adapt_ids:
+            U = tab.tau_rest[rows] + tab.Y[rows] @ inertial.pi
+        else:
+            U = tab.u[rows].copy()
+        if inertial.has_bias:
+            U += inertial.bias
+        return U
+
+    def _feedforward_nominal(self, r: int) -> np.ndarray:
+        tab = self.table
+        if self._adapt_ids:
+            return tab.tau_rest[r] + tab.Y[r] @ self.inertial.pi0
+        return tab.u[r]
+
+    def _u_eps(self, rows: slice) -> np.ndarray:
+        """``|K V| 1 ε`` of the rows, the tube's inflation of the torque tightening."""
+        K = self.table.K[rows]
+        return np.abs(K @ self.gain.V) @ self.eps
+
+    def _row_scale(self) -> np.ndarray:
         n = self.nv
+        return np.tile(np.concatenate([np.full(n, 1e-3), np.full(n, 1e-2)]), self.Np)
+
+    def _push_estimate(self, k: int) -> None:
+        """Write the inertial estimate into the model; recompute the table's rows when it
+        moved by more than ``refresh_tol`` of its bodies' scales since they were computed
+        (rows computed later use the new model anyway)."""
+        pi = self.inertial.pi
+        set_body_parameters(self.model, self._adapt_ids, pi)
+        if np.max(np.abs(pi - self._pi_tab) / self._pi_scale) > self.cfg.refresh_tol:
+            self.table.invalidate(k)
+            self._pi_tab = pi.copy()
+
+    def _check_new_entries(self) -> None:
+        """Certificate of the rows computed since the last check (beyond ``reset``'s)."""
+        tab = self.table
+        if tab.end <= self._certified_upto:
+            return
+        rows = slice(self._certified_upto - tab.base, tab.end - tab.base)
+        bad = ((tab.rho[rows] >= 1.0)
+               | np.any(tab.delta_A[rows] > self.delta_A_cert, axis=(1, 2))
+               | np.any(tab.delta_B[rows] > self.delta_B_cert, axis=1)
+               | np.any(tab.a_eff[rows] > self.a_eff_cert, axis=1))
+        self.certificate_violations += int(np.sum(bad))
+        self._certified_upto = tab.end
+
+    def _fallback(self, k: int, e0: np.ndarray) -> np.ndarray:
+        """Theorem 2's candidate: the shifted plan plus ``K (e − ē)``, or the terminal law
+        once the plan is exhausted."""
+        n = self.nv
+        tab = self.table
+        r = tab.rows(k, 1).start
         age = self._plan_age + 1
         self._plan_age = age
-        E = self.plan_errors()
         if age < self.Np:
-            du = self.last_plan[age] + self.K_f @ (e0 - E[age - 1])
-        else:  # plan exhausted: terminal LQR law
-            du = self.K_lqr @ e0
-        self.last_dU[:-n] = self.last_dU[n:]
-        self.last_dU[-n:] = self.K_lqr @ self._plan_end
+            E = self.plan_errors()
+            du = self.last_dU.reshape(self.Np, n)[age] + tab.K[r] @ (e0 - E[age - 1])
+        else:
+            du = tab.K[r] @ e0 + tab.v_term[r]
         return du
 
     def plan_errors(self) -> np.ndarray:
-        """Predicted errors ``e(j|k_s) = x(j|k_s) − x_r(j)``, ``j = 1..Np``, of the last
-        solved plan (made at step ``k_s``), shape (Np, nx)."""
+        """Predicted errors ``e(j|k_s)``, ``j = 1..Np``, of the last solved plan (made at
+        step ``k_s``), shape (Np, nx)."""
         if self._plan_E is None:
             G, E_free = self._plan_qp
-            self._plan_E = (G @ self.last_plan.ravel() + E_free).reshape(self.Np, self.nx)
+            self._plan_E = (G @ self.last_dU + E_free).reshape(self.Np, self.nx)
         return self._plan_E
 
     def predicted_states(self) -> np.ndarray:
         """Predicted states ``x(k+j|k)``, ``j = 1..Np``, of the plan solved at the last
         step (valid when that step did not fall back), shape (Np, nx)."""
-        return self.plan_errors() + self.horizon.X[1:]
+        tab = self.table
+        r0 = tab.rows(self._k_prev, 1).start
+        return self.plan_errors() + tab.xr[r0 + 1 : r0 + self.Np + 1]
+
+    def log_fields(self) -> dict[str, np.ndarray]:
+        """Per-step state for the run record: the inertial estimate (masses and the
+        adapted bodies' parameters), the bias [N·m] and the acceleration residual."""
+        out = {"accel_residual": self.last_accel_residual.copy()}
+        if self.inertial is not None:
+            out["bias_estimate"] = self.inertial.bias.copy()
+            if self._adapt_ids:
+                out["param_estimate"] = self.inertial.pi.copy()
+                out["mass_estimate"] = self.inertial.masses()
+        return out
 
     def settings(self) -> dict:
         cfg = asdict(self.cfg)
         cfg["qp"] = asdict(self.cfg.qp or QPSettings())
-        for k, v in cfg.items():
-            if isinstance(v, np.ndarray):
-                cfg[k] = v.tolist()
-        return {**super().settings(), **cfg, "K_f": self.K_f.tolist(),
-                "w_bar": self.w_bar.tolist(), "terminal_alpha": self.terminal_alpha}
+        for key, val in cfg.items():
+            if isinstance(val, np.ndarray):
+                cfg[key] = val.tolist()
+        term = self.terminal
+        return {**super().settings(), **cfg, "a_bar": self.a_bar.tolist(),
+                "adapted_joints": list(self._adapt_ids),
+                "tube_state_tightening_inf": (self.hx[-1].tolist()),
+                "terminal_beta": None if term is None else term.beta.tolist(),
+                "terminal_gamma": self.terminal_gamma}
 
 
 class APRMPC(RobustAdaptiveMPC):
-    """The paper's APRMPC: adaptive estimator + tube-robust MPC (defaults of
-    :class:`MPCSettings`)."""
+    """APRMPC: inertial-parameter and bias estimation + tube-robust MPC (the defaults of
+    :class:`MPCSettings`); ``estimator="paper"`` gives the paper's eq.-16 law."""
 
     name = "aprmpc"
 
 
 class LinearMPC(RobustAdaptiveMPC):
-    """The paper's MPC baseline: the same linearised model and QP, no adaptation, no tube."""
+    """The paper's MPC baseline: the same linearised model and QP, no adaptation, no tube,
+    no reference projection."""
 
     name = "mpc"
 
     def __init__(self, robot, reference, Ts=0.01, settings=None, **overrides):
-        overrides = {"adaptive": False, "tube": False, **overrides}
+        overrides = {"estimator": "none", "tube": False, "reference_projection": False,
+                     **overrides}
+        super().__init__(robot, reference, Ts, settings, **overrides)
+
+
+class OffsetFreeMPC(RobustAdaptiveMPC):
+    """Offset-free MPC (Pannocchia & Rawlings 2003): the MPC baseline plus the same torque
+    bias estimate as APRMPC — no inertial adaptation, no tube — the fair baseline for the
+    adaptive part."""
+
+    name = "ofmpc"
+
+    def __init__(self, robot, reference, Ts=0.01, settings=None, **overrides):
+        overrides = {"estimator": "bias", "tube": False, "reference_projection": False,
+                     **overrides}
         super().__init__(robot, reference, Ts, settings, **overrides)

@@ -152,6 +152,58 @@ class CallableReference(Reference):
         return tuple(np.array([r[i] for r in rows]) for i in range(3))
 
 
+class ProjectedReference(Reference):
+    r"""A reference whose positions are kept inside ``[lo, hi]`` by a smooth saturation.
+
+    Inside ``[lo + b, hi − b]`` the reference is unchanged; beyond, each joint is bent
+    towards its bound with ``σ(q) = hi − b + b \tanh((q − hi + b)/b)`` (and the mirror
+    image at ``lo``), which is C², monotone and never reaches the bound. Velocity and
+    acceleration follow by the chain rule, ``v' = σ'(q) v``, ``a' = σ'(q) a + σ''(q) v²``,
+    so the projected reference is dynamically consistent: its feedforward is the torque
+    of a motion the arm can make while staying inside the bounds. A joint with infinite
+    bounds is left alone.
+
+    Parameters
+    ----------
+    reference : Reference
+    lo, hi : ndarray, shape (nq,)
+        Bounds [rad], ``lo < hi``.
+    blend : ndarray, shape (nq,)
+        Width ``b`` [rad] of the bend, at most a quarter of ``hi − lo``.
+    """
+
+    def __init__(self, reference: Reference, lo, hi, blend) -> None:
+        self.base, self.nq = reference, reference.nq
+        self.lo = as_vector(np.where(np.isfinite(lo), lo, -1e300), self.nq, "lo")
+        self.hi = as_vector(np.where(np.isfinite(hi), hi, 1e300), self.nq, "hi")
+        if np.any(self.lo >= self.hi):
+            raise ValueError(f"projection bounds must satisfy lo < hi, got {lo}, {hi}")
+        b = np.minimum(as_vector(blend, self.nq, "blend"), 0.25 * (self.hi - self.lo))
+        if np.any(b <= 0):
+            raise ValueError(f"blend must be > 0, got {blend}")
+        self.blend = b
+        self.active = np.isfinite(np.asarray(lo, float)) | np.isfinite(np.asarray(hi, float))
+
+    def sample(self, t):
+        q, v, a = self.base.sample(t)
+        q, v, a = q.copy(), v.copy(), a.copy()
+        b = self.blend
+        for sign, edge in ((1.0, self.hi - b), (-1.0, self.lo + b)):
+            s = sign * (q - edge) / b  # > 0 beyond the inner interval
+            mask = (s > 0) & self.active
+            if not mask.any():
+                continue
+            th = np.tanh(np.where(mask, s, 0.0))
+            d1 = 1.0 - th * th                    # σ'
+            d2 = -2.0 * th * d1 / b * sign         # σ'' (in q)
+            q = np.where(mask, edge + sign * b * th, q)
+            a_new = d1 * a + d2 * v * v
+            v_new = d1 * v
+            a = np.where(mask, a_new, a)
+            v = np.where(mask, v_new, v)
+        return q, v, a
+
+
 def as_reference(ref: Reference | ReferenceFn, nq: int) -> Reference:
     """Return ``ref`` as a :class:`Reference` of size ``nq`` (wrapping plain callables)."""
     if isinstance(ref, Reference):
@@ -179,6 +231,7 @@ __all__ = [
     "MinimumJerk",
     "MultiSine",
     "PaperReference",
+    "ProjectedReference",
     "Reference",
     "as_reference",
     "default_reference",
