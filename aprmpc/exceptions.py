@@ -52,3 +52,14 @@ class NonFiniteError(AprmpcError, ValueError):
 
 class RecordError(AprmpcError, ValueError):
     """A run record on disk is damaged, truncated or of another format version."""
+
+
+class StiffPlantError(AprmpcError, ValueError):
+    """The plant is too stiff for its RK4 integrator within the smallest allowed substep
+    (e.g. a smoothed Coulomb friction on a very light link); the message says which
+    term and what to change."""
+
+
+class TimeOrderError(AprmpcError, ValueError):
+    """A controller was stepped at a time before its previous step; call ``reset(t0)``
+    to start a new run."""
