@@ -11,7 +11,6 @@ import pytest
 from _factories import TS, closed_loop, run_plant
 
 import aprmpc
-from aprmpc import NonFiniteError
 from aprmpc.exceptions import DimensionError
 
 ALL = tuple(aprmpc.CONTROLLERS)
@@ -99,13 +98,17 @@ def test_commanded_torques_are_admissible(three_link, name):
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_step_rejects_a_state_with_nan(three_link, name):
-    """step() raises NonFiniteError naming ``x`` for a state holding NaN."""
-    ctrl = aprmpc.make_controller(name, three_link, aprmpc.default_reference(three_link))
+def test_step_gives_the_safe_torque_on_a_state_with_nan(three_link, name):
+    """A state holding NaN gets gravity compensation of the reference's q (no valid
+    measurement yet), clipped, and the step is flagged ``measurement_rejected``."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.make_controller(name, three_link, ref)
     x = np.zeros(three_link.nx)
     x[2] = np.nan
-    with pytest.raises(NonFiniteError, match="x"):
-        ctrl.step(0.0, x)
+    tau = ctrl.step(0.0, x)
+    assert ctrl.info.measurement_rejected
+    expected = np.clip(three_link.gravity(ref(0.0)[0]), -three_link.tau_max, three_link.tau_max)
+    np.testing.assert_allclose(tau, expected)
 
 
 @pytest.mark.parametrize("name", ALL)

@@ -3,6 +3,32 @@
 A controller is built from a robot model, a reference ``t -> (q_r, v_r, a_r)`` (so an MPC
 can look ahead) and a sampling time. ``step`` is the single call of a closed loop; after
 it, :attr:`Controller.info` holds the diagnostics of that step.
+
+What :meth:`Controller.step` does with a bad call (the same for every controller):
+
+=============================== ==========================================================
+call                            behaviour
+=============================== ==========================================================
+``x`` of the wrong shape        :class:`~aprmpc.exceptions.DimensionError` naming ``x``
+``x`` not numeric (or complex)  ``TypeError`` naming ``x``
+``x`` with NaN/inf entries, or  **safe torque**: gravity compensation ``G(q)`` of the last
+implausible: ``q`` more than    valid measurement (of ``q_r(t)`` before any), clipped; the
+2π outside its limits, ``|v|``  control law is not run and ``info.measurement_rejected``
+above 10× its limit             is set
+control law returns NaN/inf     the same safe torque, ``info.output_rejected`` set
+``t`` not a real scalar         ``DimensionError`` / ``TypeError`` naming ``t``
+``t`` NaN/inf                   :class:`~aprmpc.exceptions.NonFiniteError` naming ``t``
+``t`` equal to the last step's  the last torque again (a copy), nothing recomputed,
+                                ``info.repeated`` set
+``t`` before the last step's    :class:`~aprmpc.exceptions.TimeOrderError` (call
+                                ``reset(t0)`` to start a new run)
+=============================== ==========================================================
+
+Gravity compensation rather than the last torque: the last torque may be accelerating the
+arm along the reference and would keep doing so for as long as the sensor is lost; ``G(q)``
+lets the arm coast (friction slows it). An implausible measurement is no state of the arm
+(a sensor glitch); passing it to an MPC made ProxQP iterate for seconds on 1e300-sized
+data. Joints without finite limits are bounded by ±1e3 rad and ±1e4 rad/s instead.
 """
 
 from __future__ import annotations
@@ -13,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import as_vector
+from ..exceptions import DimensionError, NonFiniteError, TimeOrderError
 from ..model.reference import Reference, ReferenceFn, as_reference
 from ..model.robot import RobotModel
 
@@ -42,6 +68,13 @@ class StepInfo:
     demand : ndarray or None
         The torque the control law asked for before clipping to the limits [N·m],
         shape (nv,) (a view, overwritten by the next step).
+    measurement_rejected : bool
+        The measurement held NaN/inf or was implausible: the safe torque was returned
+        (module docstring).
+    output_rejected : bool
+        The control law returned a NaN/inf torque: the safe torque was returned.
+    repeated : bool
+        ``t`` equalled the previous step's: the previous torque was returned again.
     """
 
     compute_time: float = 0.0
@@ -52,6 +85,24 @@ class StepInfo:
     pred_error_nominal: float = float("nan")
     predicted: np.ndarray | None = None
     demand: np.ndarray | None = None
+    measurement_rejected: bool = False
+    output_rejected: bool = False
+    repeated: bool = False
+
+
+def _as_time(t: object) -> float:
+    """``t`` as a finite float, or a typed error naming ``t``."""
+    if isinstance(t, (bool, np.bool_)) or isinstance(t, (str, bytes)):
+        raise TypeError(f"t must be a real number of seconds, got {t!r}")
+    arr = np.asarray(t)
+    if arr.shape != ():
+        raise DimensionError(f"t must be a scalar time [s], got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number) or np.iscomplexobj(arr):
+        raise TypeError(f"t must be a real number of seconds, got {t!r}")
+    value = float(arr)
+    if not np.isfinite(value):
+        raise NonFiniteError(f"t must be finite, got {value}")
+    return value
 
 
 class Controller(ABC):
@@ -69,7 +120,9 @@ class Controller(ABC):
     Notes
     -----
     Every controller clips its command to the robot's torque limits ``robot.tau_max``,
-    so a returned torque is always admissible and finite.
+    so a returned torque is always admissible and finite. Subclasses implement
+    :meth:`_step` (and call ``super().reset(t0)`` from their ``reset``); :meth:`step`
+    validates the call and applies the safe behaviour of the module docstring.
     """
 
     name = "controller"
@@ -84,25 +137,98 @@ class Controller(ABC):
         self.tau_max = robot.tau_max.copy()
         self._tau_min = -self.tau_max
         self.info = StepInfo()
+        q_lo, q_hi = robot.q_min - 2 * np.pi, robot.q_max + 2 * np.pi
+        v_hi = np.where(np.isfinite(robot.v_max) & (robot.v_max > 0), 10 * robot.v_max, 1e4)
+        self._x_lo = np.concatenate([np.where(np.isfinite(q_lo), q_lo, -1e3), -v_hi])
+        self._x_hi = np.concatenate([np.where(np.isfinite(q_hi), q_hi, 1e3), v_hi])
+        self._forget_steps()
+
+    def _forget_steps(self) -> None:
+        self._last_t: float | None = None
+        self._last_tau: np.ndarray | None = None
+        self._last_q: np.ndarray | None = None
 
     def reset(self, t0: float = 0.0) -> None:
         """Forget the past (integrators, estimates, warm starts) before a new run."""
         self.info = StepInfo()
+        self._forget_steps()
 
     def step(self, t: float, x: np.ndarray) -> np.ndarray:
         """Torque [N·m], shape (nv,), to hold over ``[t, t + Ts)`` given the measured
-        state ``x = [q; v]``, shape (2 nv,).
+        state ``x = [q; v]``, shape (2 nv,). Always finite and within ``±tau_max``.
 
         Raises
         ------
-        DimensionError, NonFiniteError
-            If ``x`` has the wrong shape or holds NaN/inf.
+        DimensionError
+            If ``x`` does not have shape (2 nv,) or ``t`` is not a scalar.
+        TypeError
+            If ``x`` or ``t`` is not real-valued.
+        NonFiniteError
+            If ``t`` is NaN/inf (a NaN/inf ``x`` gets the safe torque instead).
+        TimeOrderError
+            If ``t`` is before the previous step's time.
         """
         start = time.perf_counter()
-        x = as_vector(x, self.nx, "x")
-        tau = self._step(float(t), x)
-        self.info.compute_time = time.perf_counter() - start
+        t = _as_time(t)
+        x = self._as_state(x)
+        info = self.info
+        last = self._last_t
+        if last is not None:
+            tol = 1e-12 * max(1.0, abs(last))
+            if t < last - tol:
+                raise TimeOrderError(f"t = {t!r} s is before the previous step's t = {last!r} s; "
+                                     "call reset(t0) to start a new run")
+            if t <= last + tol:
+                info.repeated = True
+                info.compute_time = time.perf_counter() - start
+                return self._last_tau.copy()
+        info.repeated = False
+        if np.all((x >= self._x_lo) & (x <= self._x_hi)):  # False for NaN too
+            info.measurement_rejected = False
+            tau = self._step(t, x)
+            self._last_q = x[: self.nq].copy()
+            info.output_rejected = not np.isfinite(tau).all()
+            if info.output_rejected:
+                tau = self._safe_torque(t)
+        else:
+            self._on_rejected_measurement(t)
+            info.measurement_rejected, info.output_rejected = True, False
+            tau = self._safe_torque(t)
+        self._last_t = t
+        self._last_tau = tau.copy()
+        info.compute_time = time.perf_counter() - start
         return tau
+
+    def _as_state(self, x: object) -> np.ndarray:
+        try:
+            arr = np.asarray(x)
+        except (TypeError, ValueError) as exc:  # ragged sequences
+            raise DimensionError(f"x must have shape ({self.nx},): {exc}") from None
+        if arr.shape != (self.nx,):
+            raise DimensionError(f"x must have shape ({self.nx},), got {arr.shape}")
+        if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool) \
+                or np.iscomplexobj(arr):
+            raise TypeError(f"x must hold real numbers, got dtype {arr.dtype}")
+        return arr.astype(float, copy=False)
+
+    def _safe_torque(self, t: float) -> np.ndarray:
+        """Gravity compensation of the last valid measured ``q`` (``q_r(t)`` before any),
+        clipped; the step's diagnostics say no QP ran."""
+        q = self._last_q if self._last_q is not None else self.reference(t)[0]
+        info = self.info
+        info.qp_status, info.qp_iter, info.fallback = 0, 0, False
+        info.pred_error = info.pred_error_nominal = float("nan")
+        info.predicted = None
+        g = self.robot.gravity(q)
+        if not np.isfinite(g).all():  # cannot happen with a finite q; never return NaN
+            g = np.zeros(self.nv)
+        return self._clip(g)
+
+    def _on_rejected_measurement(self, t: float) -> None:  # noqa: B027 (optional hook)
+        """Hook: a measurement was rejected at ``t`` and :meth:`_step` is skipped.
+        Controllers that pair consecutive steps (e.g. an estimator comparing the
+        prediction of step k−1 with the measurement of step k) override it to forget the
+        pending prediction. The default does nothing."""
 
     @abstractmethod
     def _step(self, t: float, x: np.ndarray) -> np.ndarray:
