@@ -139,14 +139,14 @@ class Controller(ABC):
         self.info = StepInfo()
         q_lo, q_hi = robot.q_min - 2 * np.pi, robot.q_max + 2 * np.pi
         v_hi = np.where(np.isfinite(robot.v_max) & (robot.v_max > 0), 10 * robot.v_max, 1e4)
-        self._x_lo = np.concatenate([np.where(np.isfinite(q_lo), q_lo, -1e3), -v_hi])
-        self._x_hi = np.concatenate([np.where(np.isfinite(q_hi), q_hi, 1e3), v_hi])
+        self._plausible_lo = np.concatenate([np.where(np.isfinite(q_lo), q_lo, -1e3), -v_hi])
+        self._plausible_hi = np.concatenate([np.where(np.isfinite(q_hi), q_hi, 1e3), v_hi])
         self._forget_steps()
 
     def _forget_steps(self) -> None:
-        self._last_t: float | None = None
-        self._last_tau: np.ndarray | None = None
-        self._last_q: np.ndarray | None = None
+        self._step_last_t: float | None = None
+        self._step_last_tau: np.ndarray | None = None
+        self._step_last_q: np.ndarray | None = None
 
     def reset(self, t0: float = 0.0) -> None:
         """Forget the past (integrators, estimates, warm starts) before a new run."""
@@ -172,7 +172,7 @@ class Controller(ABC):
         t = _as_time(t)
         x = self._as_state(x)
         info = self.info
-        last = self._last_t
+        last = self._step_last_t
         if last is not None:
             tol = 1e-12 * max(1.0, abs(last))
             if t < last - tol:
@@ -181,12 +181,12 @@ class Controller(ABC):
             if t <= last + tol:
                 info.repeated = True
                 info.compute_time = time.perf_counter() - start
-                return self._last_tau.copy()
+                return self._step_last_tau.copy()
         info.repeated = False
-        if np.all((x >= self._x_lo) & (x <= self._x_hi)):  # False for NaN too
+        if np.all((x >= self._plausible_lo) & (x <= self._plausible_hi)):  # False for NaN too
             info.measurement_rejected = False
             tau = self._step(t, x)
-            self._last_q = x[: self.nq].copy()
+            self._step_last_q = x[: self.nq].copy()
             info.output_rejected = not np.isfinite(tau).all()
             if info.output_rejected:
                 tau = self._safe_torque(t)
@@ -194,8 +194,8 @@ class Controller(ABC):
             self._on_rejected_measurement(t)
             info.measurement_rejected, info.output_rejected = True, False
             tau = self._safe_torque(t)
-        self._last_t = t
-        self._last_tau = tau.copy()
+        self._step_last_t = t
+        self._step_last_tau = tau.copy()
         info.compute_time = time.perf_counter() - start
         return tau
 
@@ -214,7 +214,7 @@ class Controller(ABC):
     def _safe_torque(self, t: float) -> np.ndarray:
         """Gravity compensation of the last valid measured ``q`` (``q_r(t)`` before any),
         clipped; the step's diagnostics say no QP ran."""
-        q = self._last_q if self._last_q is not None else self.reference(t)[0]
+        q = self._step_last_q if self._step_last_q is not None else self.reference(t)[0]
         info = self.info
         info.qp_status, info.qp_iter, info.fallback = 0, 0, False
         info.pred_error = info.pred_error_nominal = float("nan")
