@@ -24,6 +24,12 @@ ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
 THREE_LINK_URDF = ROBOTS_DIR / "three_link_arm.urdf"
 
 
+#: largest URDF file load_robot reads [bytes] (example-robot-data's are below 1 MB)
+MAX_URDF_BYTES = 64 * 2**20
+#: smallest eigenvalue of M(q_home) accepted [kg·m²]; below it the arm is numerically
+#: massless on some joint and any simulation of it blows up
+MIN_INERTIA = 1e-12
+
 _UR_HOME = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
 _PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 
@@ -128,15 +134,26 @@ class RobotModel:
         self.q_max = np.array(model.upperPositionLimit, dtype=float)
         self.v_max = np.array(model.velocityLimit, dtype=float)
         self.tau_max = np.array(model.effortLimit, dtype=float)
-        if np.any(self.tau_max <= 0):
+        if not np.all((self.tau_max > 0) & np.isfinite(self.tau_max)):
             raise UnsupportedRobot(
-                f"robot {name!r} has a non-positive effort limit {self.tau_max}; "
+                f"robot {name!r} has a non-positive or infinite effort limit {self.tau_max}; "
                 "set <limit effort=...> for every joint in the URDF, or load it with "
                 "load_robot(path, effort_limit=...)"
             )
+        if not np.all((self.v_max > 0) & np.isfinite(self.v_max)):
+            raise UnsupportedRobot(
+                f"robot {name!r} has a non-positive or infinite velocity limit {self.v_max}; "
+                "set <limit velocity=...> for every joint in the URDF, or load it with "
+                "load_robot(path, velocity_limit=...)"
+            )
+        if not np.all(self.q_min <= self.q_max) or np.isnan(self.q_min + self.q_max).any():
+            raise UnsupportedRobot(f"robot {name!r} has joint limits with lower > upper: "
+                                   f"{self.q_min} > {self.q_max}")
+        _check_inertias(model, name)
         self.q_home = (
             np.zeros(self.nq) if q_home is None else as_vector(q_home, self.nq, "q_home")
         )
+        _check_mass_matrix(model, self.q_home, name)
         self.ee_frame = model.frames[model.nframes - 1].name
         self._ee_id = model.getFrameId(self.ee_frame)
         self._zeros = np.zeros(self.nv)
@@ -258,6 +275,46 @@ class RobotModel:
         return self._A_l, self._B_l
 
 
+def _check_inertias(model: pin.Model, name: str) -> None:
+    """Refuse a body whose mass is negative or not finite, or whose rotational inertia is
+    not physically consistent (eigenvalues >= 0 and the triangle inequality
+    ``λ1 + λ2 >= λ3``, both up to 1e-9 of the trace)."""
+    for j in range(1, model.njoints):
+        inertia = model.inertias[j]
+        body = f"the body of joint {model.names[j]!r} of robot {name!r}"
+        m = float(inertia.mass)
+        rot = np.array(inertia.inertia, dtype=float)
+        if not (np.isfinite(m) and m >= 0 and np.all(np.isfinite(rot))
+                and np.all(np.isfinite(inertia.lever))):
+            raise UnsupportedRobot(f"{body} has a negative or non-finite mass or inertia "
+                                   f"(mass {m} kg)")
+        ev = np.linalg.eigvalsh(0.5 * (rot + rot.T))
+        tol = 1e-9 * max(float(np.abs(ev).sum()), 1e-300)
+        if ev[0] < -tol or ev[0] + ev[1] < ev[2] - tol or np.abs(rot - rot.T).max() > tol:
+            raise UnsupportedRobot(
+                f"{body} has a physically inconsistent rotational inertia (principal moments "
+                f"{ev.tolist()} kg·m²: each must be >= 0 and no larger than the sum of the "
+                "other two); fix its <inertia> in the URDF")
+
+
+def _check_mass_matrix(model: pin.Model, q: np.ndarray, name: str) -> None:
+    """Refuse an arm whose joint-space inertia at ``q`` is not finite or not positive
+    definite beyond :data:`MIN_INERTIA` (a joint that moves no mass)."""
+    M = pin.crba(model, model.createData(), q)
+    M = np.triu(M) + np.triu(M, 1).T
+    if not np.all(np.isfinite(M)):
+        raise UnsupportedRobot(f"robot {name!r}: the joint-space inertia M(q_home) is not finite "
+                               "(absurd masses or lengths in the URDF?)")
+    ev = np.linalg.eigvalsh(M)
+    if not ev[0] > max(MIN_INERTIA, 1e-12 * ev[-1]):
+        weakest = int(np.argmin(np.diag(M)))
+        raise UnsupportedRobot(
+            f"robot {name!r}: the joint-space inertia M(q_home) is singular or nearly so "
+            f"(smallest eigenvalue {ev[0]:.3g} kg·m², largest {ev[-1]:.3g}); joint "
+            f"{model.names[_joint_of_q(model, weakest)]!r} moves (almost) no mass: give the "
+            "links after it a mass and inertia")
+
+
 def _package_dirs(path: Path) -> list[str]:
     """Folders that resolve ``package://`` mesh paths of the URDF at ``path``: every
     ancestor folder, so ``package://example-robot-data/robots/...`` (found from the
@@ -293,6 +350,10 @@ def _load_urdf(path: Path, name: str, gravity: float | None, *, home=None,
                velocity_limit=None) -> RobotModel:
     if not path.is_file():
         raise RobotFileError(f"URDF file not found: {path}")
+    size = path.stat().st_size
+    if size > MAX_URDF_BYTES:
+        raise RobotFileError(f"URDF file {path} is {size} bytes, more than the "
+                             f"{MAX_URDF_BYTES} load_robot reads")
     try:
         model = pin.buildModelFromUrdf(str(path))
     except Exception as exc:  # pinocchio raises ValueError/RuntimeError on bad XML
@@ -374,7 +435,10 @@ def load_robot(name_or_path: str | Path, *, gravity: float | None = None,
     RobotFileError
         The URDF file is missing or malformed; the message names the file.
     UnsupportedRobot
-        The model has continuous/free joints (``nq != nv``) or no effort limits.
+        The model has continuous/free joints (``nq != nv``), no joint, non-positive
+        effort or velocity limits, a body with a negative or non-finite mass or a
+        physically inconsistent inertia, or a (nearly) singular ``M(q_home)`` (a joint
+        that moves no mass); the message names the joint or body.
     """
     key = str(name_or_path)
     limits = {"effort_limit": effort_limit, "velocity_limit": velocity_limit}
