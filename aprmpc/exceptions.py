@@ -57,3 +57,14 @@ class RecordError(AprmpcError, ValueError):
 class InfeasibleSettings(AprmpcError, ValueError):
     """The controller's settings leave no admissible tube, terminal set or reference on
     this arm; the message names the joint, the margin and the setting to change."""
+
+
+class StiffPlantError(AprmpcError, ValueError):
+    """The plant is too stiff for its RK4 integrator within the smallest allowed substep
+    (e.g. a smoothed Coulomb friction on a very light link); the message says which
+    term and what to change."""
+
+
+class TimeOrderError(AprmpcError, ValueError):
+    """A controller was stepped at a time before its previous step; call ``reset(t0)``
+    to start a new run."""
