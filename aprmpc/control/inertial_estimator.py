@@ -10,31 +10,31 @@ over the sample are, to second order in ``T_s``,
     \bar a = \tfrac{v_{k+1} - v_k}{T_s},
 
 with Pinocchio's joint-torque regressor ``Y`` and ``w`` what the rigid-body model does not
-explain (friction, disturbances). The estimator splits ``π`` into the **adapted** bodies
-``π_S`` (a setting: the last link, which carries any payload, by default) and the rest,
-kept at their nominal values, and estimates ``θ = [π_S; b]`` from
+explain (friction, disturbances). Part of ``π`` adapts — the *adapted bodies*, whose
+parameters are a function ``π_S(θ)`` of estimated coordinates — and the rest keeps its
+nominal value. Two parameterisations (:class:`PayloadBlock`, :class:`BodyBlock`):
 
-.. math::
+* **payload** — a point mass ``m_p`` at the end-effector frame (optionally with a first
+  moment ``h_p = m_p c_p`` in that frame), added to the last link: 1 (or 4) linear
+  coordinates, physically consistent when ``m_p ≥ 0`` (with an offset, the point mass's
+  own inertia ``m_p(‖c_p‖²1 − c_p c_pᵀ)`` about the frame is neglected: second order);
+* **bodies** — all 10 parameters of chosen links, in the log-Cholesky coordinates of their
+  pseudo-inertia (:class:`~aprmpc.model.inertial.CholeskyInertia`), so every estimate is
+  a physical body by construction (positive mass, positive-definite inertia, triangle
+  inequalities); the update uses the Jacobian ``∂π/∂φ`` (extended RLS). (Estimating
+  ``π`` directly and projecting onto the consistent set after each step was tried first:
+  the projection moves the estimate along directions the data pins down, the next
+  residual pushes back through weakly excited ones, and the loop diverged within 10 steps
+  on the paper's arm.)
 
-    y_k = \tau_k - Y_{\bar S}\,\pi_{\bar S} = [\,Y_S \;\; I\,]\,\theta + \text{noise},
-    \qquad b = -w \ (\text{the torque bias the feedforward adds}),
-
-by recursive least squares with **one forgetting factor per group** (Vahidi, Stefanopoulou
-& Peng 2005): ``λ_π = 1 − T_s/T_π`` for the parameters (memory ``T_π``, slow: a payload is
-held for seconds) and ``λ_b = 1 − T_s/T_b`` for the bias (fast). The covariance is capped
-at its prior (``P_ii ≤ P_0,ii`` by a congruence that keeps it positive definite), so a
-direction the reference does not excite does not wind up — the estimator is excitation
-aware: where ``Y`` carries no information the estimate and its covariance stay put.
-
-**Physical consistency by construction.** Each adapted body is estimated in the
-log-Cholesky coordinates ``φ`` of its pseudo-inertia
-(:class:`~aprmpc.model.inertial.CholeskyInertia`), ``π_b = π_b(φ)``: every estimate has a
-positive mass and a positive-definite inertia satisfying the triangle inequalities. The
-update is the extended (linearised) form of the RLS step, with ``∂π/∂φ`` analytic. (An
-estimate in ``π`` projected onto the consistent set after each step was tried first: the
-projection moves the estimate along directions the data pins down, the next residual
-pushes back through the weakly excited ones, and the loop diverged within 10 steps on
-the paper's arm.) The bias is clipped to ``±b̄``.
+With the bias ``b = −w`` the regression is ``y_k = τ_k − Y_{\bar S} π_{\bar S} =
+Y_S π_S(θ) + b``, estimated by recursive least squares with **one forgetting factor per
+group** (Vahidi, Stefanopoulou & Peng 2005): ``λ = 1 − T_s/T_π`` for the parameters
+(memory ``T_π``, slow: a payload is held for seconds) and ``1 − T_s/T_b`` for the bias
+(fast). The covariance is capped at its prior (``P_ii ≤ P_0,ii`` by a congruence that
+keeps it positive definite), so a direction the reference does not excite does not wind
+up — the estimator is excitation aware: where ``Y`` carries no information the estimate
+and its covariance stay put. The bias is clipped to ``±b̄``.
 """
 
 from __future__ import annotations
@@ -45,105 +45,249 @@ import pinocchio as pin
 from ..model.inertial import N_PARAMS, CholeskyInertia, all_parameters, body_columns
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def payload_map(placement: pin.SE3) -> np.ndarray:
+    """Linear map (10, 4) from a point mass ``(m, h)`` in a frame placed at ``placement``
+    in the body frame (its inertia about the frame's origin neglected) to the body's
+    dynamic parameters (Pinocchio's order)."""
+    R, p = placement.rotation, placement.translation
+    T = np.zeros((N_PARAMS, 4))
+    idx = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
+    for k in range(4):
+        m = 1.0 if k == 0 else 0.0
+        h = np.zeros(3)
+        if k:
+            h[k - 1] = 1.0
+        Rh = R @ h
+        inertia = -m * _skew(p) @ _skew(p) - _skew(p) @ _skew(Rh) - _skew(Rh) @ _skew(p)
+        T[0, k] = m
+        T[1:4, k] = Rh + m * p
+        T[4:, k] = [inertia[i, j] for i, j in idx]
+    return T
+
+
+class PayloadBlock:
+    """A point-mass payload at a frame of the last link: its mass ``m_p`` and, with
+    ``com=True``, its first moment ``h_p = m_p c_p`` in that frame.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+    frame : str
+        Frame the payload is attached to (the robot's end-effector frame).
+    mass_std : float
+        Prior standard deviation of ``m_p`` [kg].
+    com : bool
+        Estimate the centre of mass offset too (4 coordinates instead of 1). Off by
+        default: along the reference the offset's effect on the torques is weak in some
+        directions (an offset along a pitch axis acts only through products of inertia),
+        and the estimate wandered there by metres on the paper's arm.
+    offset : float
+        Expected offset of the centre of mass from the frame [m] (prior of ``h_p``:
+        ``mass_std·offset``).
+    """
+
+    linear = True
+
+    def __init__(self, model: pin.Model, frame: str, mass_std: float, com: bool = False,
+                 offset: float = 0.1):
+        f = model.frames[model.getFrameId(frame)]
+        self.joint = int(f.parentJoint)
+        self.joint_ids = (self.joint,)
+        self.size = 4 if com else 1
+        self.map = payload_map(f.placement)[:, : self.size]
+        self.pi_nominal = model.inertias[self.joint].toDynamicParameters()
+        self.theta0 = np.zeros(self.size)
+        self.std = np.array([mass_std] + [mass_std * offset] * (self.size - 1))
+        self.mass_scale = float(mass_std)
+
+    def parameters(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(π_S, ∂π_S/∂θ)`` of the last link, shapes (10,), (10, size)."""
+        return self.pi_nominal + self.map @ theta, self.map
+
+    def constrain(self, theta: np.ndarray) -> None:
+        """``m_p ≥ 0`` (and no first moment without mass), in place."""
+        if theta[0] < 0.0:
+            theta[:] = 0.0
+
+    def masses(self, pi: np.ndarray) -> np.ndarray:
+        """Payload mass [kg] (the adapted link's mass minus its nominal mass)."""
+        return np.array([pi[0] - self.pi_nominal[0]])
+
+
+class BodyBlock:
+    """All 10 parameters of some links, in log-Cholesky coordinates.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+    joint_ids : sequence of int
+        The links (Pinocchio joint indices, 1-based).
+    mass_scale, length : sequence of float
+        Normalisation of each link's coordinates [kg], [m].
+    std : float
+        Prior standard deviation of each coordinate.
+    """
+
+    linear = False
+
+    def __init__(self, model: pin.Model, joint_ids, mass_scale, length, std: float = 1.0):
+        self.joint_ids = tuple(int(j) for j in joint_ids)
+        self.bodies = [CholeskyInertia(float(m), float(ell))
+                       for m, ell in zip(mass_scale, length, strict=True)]
+        self.pi_nominal = np.concatenate([model.inertias[j].toDynamicParameters()
+                                          for j in self.joint_ids])
+        self.size = N_PARAMS * len(self.joint_ids)
+        self.theta0 = np.concatenate([
+            b.to_coordinates(self.pi_nominal[N_PARAMS * k : N_PARAMS * (k + 1)])
+            for k, b in enumerate(self.bodies)])
+        self.std = np.full(self.size, float(std))
+        self.mass_scale = float(np.mean(mass_scale))
+
+    def parameters(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(π_S, ∂π_S/∂θ)``, shapes (10·B,), (10·B, 10·B)."""
+        pis, jac = [], np.zeros((self.size, self.size))
+        for k, body in enumerate(self.bodies):
+            sl = slice(N_PARAMS * k, N_PARAMS * (k + 1))
+            pi_b, d = body.parameters(theta[sl])
+            pis.append(pi_b)
+            jac[sl, sl] = d
+        return np.concatenate(pis), jac
+
+    def constrain(self, theta: np.ndarray) -> None:
+        """Nothing to do: every coordinate is a physical body."""
+
+    def masses(self, pi: np.ndarray) -> np.ndarray:
+        """Estimated mass of each link [kg]."""
+        return pi[::N_PARAMS].copy()
+
+
+def ramp_filter_gains(Ts: float, bandwidth: float) -> tuple[float, float]:
+    """Steady-state Kalman gains ``(α, β)`` of a ramp (``b, ḃ``) driven by white jerk of
+    intensity ``q = r T_s ω⁴`` and measured with white noise of variance ``r``."""
+    import scipy.linalg
+
+    F = np.array([[1.0, Ts], [0.0, 1.0]])
+    q = Ts * bandwidth**4
+    Q = q * np.array([[Ts**3 / 3, Ts**2 / 2], [Ts**2 / 2, Ts]])
+    H = np.array([[1.0, 0.0]])
+    P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, np.array([[1.0]]))
+    K = P @ H.T / (H @ P @ H.T + 1.0)
+    return float(K[0, 0]), float(K[1, 0] * Ts)
+
+
 class InertialEstimator:
-    """RLS estimate of chosen bodies' inertial parameters plus a joint-torque bias.
+    """RLS estimate of a parameter block, then a joint-torque bias on what it leaves.
+
+    The parameters are fitted to the torque regression by themselves (the bias is not a
+    regressor of theirs): a bias that forgets in a tenth of a second would otherwise
+    explain a payload's torque before the parameters could (in a joint estimator the
+    fast state takes every innovation it can follow, and a payload's torque changes with
+    the configuration only at the reference's pace), and the parameters would never
+    learn. The bias then tracks the residual the parameters leave, ``r = y − Y_S π̂_S``:
+    what no parameter explains. Its model is a ramp per joint (``b`` and its rate ``ḃ``,
+    driven by white jerk), filtered by the steady-state Kalman gain for a white residual
+    noise: an α-β filter whose one knob is its bandwidth ``ω_b`` (the jerk intensity is
+    ``q = r T_s ω_b⁴``, so ``ω_b`` is the filter's natural frequency). The rate lets the
+    feedforward anticipate a drifting disturbance (:meth:`bias_ahead`) instead of lagging
+    it by a sample.
 
     Parameters
     ----------
     model : pinocchio.Model
         Nominal model (not modified; the regressor is kinematic).
-    joint_ids : sequence of int
-        Bodies whose parameters adapt (Pinocchio joint indices, 1-based); empty: bias only.
+    block : PayloadBlock or BodyBlock or None
+        What adapts (None: the bias alone).
     Ts : float
         Sampling time [s].
     memory : float
         ``T_π`` [s] of the parameters' forgetting.
     bias : bool
         Estimate the bias ``b``.
-    bias_memory : float
-        ``T_b`` [s] of the bias' forgetting.
+    bias_bandwidth : float
+        ``ω_b`` [rad/s] of the bias filter.
     bias_bound : ndarray, shape (nv,)
         ``b̄`` [N·m].
     noise : ndarray, shape (nv,)
         Standard deviation of the regression's residual per joint [N·m] (relative weights
         of the joints; with forgetting, the overall scale only sets the first steps).
-    prior_mass : ndarray, shape (len(joint_ids),)
-        Mass scale ``m_ref`` [kg] of each adapted body: the log-Cholesky coordinates are
-        normalised by it, and their prior standard deviation is ``prior_std``.
-    length : ndarray, shape (len(joint_ids),)
-        Length scale ``ℓ`` [m] of each adapted body.
-    bias_prior : ndarray, shape (nv,)
-        Prior standard deviation of the bias [N·m].
-    prior_std : float
-        Prior standard deviation of each log-Cholesky coordinate.
     """
 
-    def __init__(self, model: pin.Model, joint_ids, Ts: float, *, memory: float = 1.0,
-                 bias: bool = True, bias_memory: float = 0.1, bias_bound: np.ndarray,
-                 noise: np.ndarray, prior_mass: np.ndarray, length: np.ndarray,
-                 bias_prior: np.ndarray, prior_std: float = 1.0) -> None:
+    def __init__(self, model: pin.Model, block: PayloadBlock | BodyBlock | None, Ts: float,
+                 *, memory: float = 1.0, bias: bool = True, bias_bandwidth: float = 20.0,
+                 bias_bound: np.ndarray, noise: np.ndarray) -> None:
         self.model, self.data = model, model.createData()
-        self.joint_ids = tuple(int(j) for j in joint_ids)
+        self.block = block
         n = model.nv
         self.n, self.Ts = n, float(Ts)
-        for name, val in (("memory", memory), ("bias_memory", bias_memory)):
-            if not (np.isfinite(val) and val >= Ts):
-                raise ValueError(f"{name} must be >= Ts ({Ts} s), got {val}")
+        if not (np.isfinite(memory) and memory >= Ts):
+            raise ValueError(f"memory must be >= Ts ({Ts} s), got {memory}")
+        if not (np.isfinite(bias_bandwidth) and bias_bandwidth > 0):
+            raise ValueError(f"bias_bandwidth must be > 0 rad/s, got {bias_bandwidth}")
+        self.joint_ids = block.joint_ids if block is not None else ()
         self.cols = body_columns(self.joint_ids) if self.joint_ids else np.zeros(0, int)
         nb = model.njoints - 1
         self.rest = np.setdiff1d(np.arange(N_PARAMS * nb), self.cols)
         self.pi_all0 = all_parameters(model)
         self.pi0 = self.pi_all0[self.cols].copy()
-        self.p = len(self.cols)
+        self.p = block.size if block is not None else 0
         self.has_bias = bool(bias)
-        self.m = self.p + (n if bias else 0)
         self.bias_bound = np.asarray(bias_bound, dtype=float)
-        self.bodies = [CholeskyInertia(float(prior_mass[k]), float(length[k]))
-                       for k in range(len(self.joint_ids))]
-        self.phi0 = np.concatenate([b.to_coordinates(self.pi0[N_PARAMS * k : N_PARAMS * (k + 1)])
-                                    for k, b in enumerate(self.bodies)]) if self.p else np.zeros(0)
-        lam = np.concatenate([np.full(self.p, 1.0 - Ts / memory),
-                              np.full(n if bias else 0, 1.0 - Ts / bias_memory)])
-        self._forget = 1.0 / np.sqrt(lam)
-        std = np.concatenate([np.full(self.p, float(prior_std)),
-                              np.asarray(bias_prior, dtype=float) if bias else np.zeros(0)])
+        self.bias_bandwidth = float(bias_bandwidth)
+        self.alpha, self.beta = ramp_filter_gains(Ts, bias_bandwidth)
+        self._forget = 1.0 / np.sqrt(1.0 - Ts / memory)
+        std = block.std if block is not None else np.zeros(0)
         self.P0 = np.diag(std**2)
         self._p0_diag = std**2
         self.R = np.diag(np.asarray(noise, dtype=float) ** 2)
-        self._H = np.zeros((n, self.m))
-        if bias:
-            self._H[:, self.p :] = np.eye(n)
         self.reset()
 
     def reset(self) -> None:
         """Back to the nominal parameters, zero bias and the prior covariance."""
-        self.theta = np.concatenate([self.phi0, np.zeros(self.n if self.has_bias else 0)])
+        self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
+        self._bias = np.zeros(self.n)
+        self._rate = np.zeros(self.n)
         self.P = self.P0.copy()
         self.updates = 0
         self.last_residual = np.zeros(self.n)
         self._refresh()
 
     def _refresh(self) -> None:
-        """Parameters ``π`` and ``∂π/∂φ`` of the current coordinates."""
-        pis, jac = [], np.zeros((self.p, self.p))
-        for k, body in enumerate(self.bodies):
-            sl = slice(N_PARAMS * k, N_PARAMS * (k + 1))
-            pi_b, d = body.parameters(self.theta[sl])
-            pis.append(pi_b)
-            jac[sl, sl] = d
-        self._pi = np.concatenate(pis) if pis else np.zeros(0)
-        self._dpi = jac
+        if self.block is None:
+            self._pi, self._dpi = np.zeros(0), np.zeros((0, 0))
+        else:
+            self._pi, self._dpi = self.block.parameters(self.theta)
 
     @property
     def pi(self) -> np.ndarray:
-        """Estimate of the adapted bodies' parameters, shape (10·len(joint_ids),); always
-        physically consistent."""
+        """Estimated parameters of the adapted bodies (10 per body); always physically
+        consistent (see the block)."""
         return self._pi
 
     @property
     def bias(self) -> np.ndarray:
-        """Estimated torque bias ``b`` [N·m], shape (nv,) (zeros without one)."""
-        return self.theta[self.p :] if self.has_bias else np.zeros(self.n)
+        """Estimated torque bias ``b`` [N·m] at the middle of the last sample, shape (nv,)
+        (zeros without one)."""
+        return self._bias
+
+    @property
+    def bias_rate(self) -> np.ndarray:
+        """Estimated rate ``ḃ`` [N·m/s] of the bias, shape (nv,)."""
+        return self._rate
+
+    def bias_ahead(self, dt: np.ndarray) -> np.ndarray:
+        """The bias extrapolated ``dt`` [s] ahead of the middle of the last sample (shape
+        (K,)), with a rate that fades at the filter's bandwidth,
+        ``b + ḃ (1 − e^{−ω_b dt})/ω_b``; shape (K, nv)."""
+        w = self.bias_bandwidth
+        return self._bias + np.multiply.outer((1.0 - np.exp(-w * dt)) / w, self._rate)
+
+    def masses(self) -> np.ndarray:
+        """Payload mass, or each adapted link's mass [kg]."""
+        return self.block.masses(self._pi) if self.block is not None else np.zeros(0)
 
     def regressor(self, x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(Y, τ_known)`` of the sample from state ``x0`` to ``x1``: the full regressor
@@ -156,42 +300,43 @@ class InertialEstimator:
         return Y, Y[:, self.rest] @ self.pi_all0[self.rest]
 
     def update(self, x0: np.ndarray, x1: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """One (extended) RLS step with the sample ``x0 → x1`` under torque ``tau`` [N·m].
+        """One step with the sample ``x0 → x1`` under torque ``tau`` [N·m]: RLS of the
+        parameters (extended for nonlinear coordinates), then the bias.
 
-        Returns the a-priori torque residual ``y − Y_S π̂ − b̂`` [N·m], shape (nv,).
+        Returns the a-priori torque residual ``y − Y_S π̂_S − b̂`` [N·m], shape (nv,).
         """
         Y, known = self.regressor(x0, x1)
         p = self.p
-        H = self._H
-        YS = Y[:, self.cols]
-        resid = tau - known - YS @ self._pi
-        if self.has_bias:
-            resid -= self.theta[p:]
+        y = tau - known
         if p:
-            H[:, :p] = YS @ self._dpi
-        theta, P = self.theta, self.P
-        PH = P @ H.T
-        S = H @ PH + self.R
-        G = np.linalg.solve(S, PH.T).T  # gain, (m, n)
-        theta += G @ resid
-        P -= G @ PH.T
-        f = self._forget
-        P *= np.multiply.outer(f, f)
-        d = np.diag(P)
-        over = d > self._p0_diag
-        if over.any():
-            s = np.where(over, np.sqrt(self._p0_diag / np.maximum(d, 1e-300)), 1.0)
-            P *= np.multiply.outer(s, s)
-        P[:] = 0.5 * (P + P.T)
-        if self.has_bias:
-            b = theta[p:]
-            np.clip(b, -self.bias_bound, self.bias_bound, out=b)
+            YS = Y[:, self.cols]
+            y = y - YS @ self._pi  # the parameters' a-priori residual
+        resid = y - self._bias
         if p:
+            H = YS @ self._dpi
+            theta, P = self.theta, self.P
+            PH = P @ H.T
+            S = H @ PH + self.R
+            G = np.linalg.solve(S, PH.T).T  # gain, (p, n)
+            theta += G @ y
+            P -= G @ PH.T
+            P *= self._forget**2
+            d = np.diag(P)
+            over = d > self._p0_diag
+            if over.any():
+                sc = np.where(over, np.sqrt(self._p0_diag / np.maximum(d, 1e-300)), 1.0)
+                P *= np.multiply.outer(sc, sc)
+            P[:] = 0.5 * (P + P.T)
+            self.block.constrain(theta)
             self._refresh()
+            y = tau - known - YS @ self._pi  # what the new parameters leave
+        if self.has_bias:
+            b, bd = self._bias, self._rate
+            b += self.Ts * bd  # the state at the middle of this sample
+            e = y - b
+            b += self.alpha * e
+            bd += (self.beta / self.Ts) * e
+            np.clip(b, -self.bias_bound, self.bias_bound, out=b)
         self.updates += 1
         self.last_residual = resid
         return resid
-
-    def masses(self) -> np.ndarray:
-        """Estimated mass of each adapted body [kg], shape (len(joint_ids),)."""
-        return self._pi[::N_PARAMS].copy()

@@ -48,7 +48,7 @@ from .ancillary import InertiaShapedGain
 from .condensed_qp import CondensedQP, QPSettings
 from .controller import Controller
 from .estimator import GradientEstimator
-from .inertial_estimator import InertialEstimator
+from .inertial_estimator import BodyBlock, InertialEstimator, PayloadBlock
 from .model_table import ModelTable
 from .terminal import ancillary_terminal_weight, lqr, terminal_set
 from .tube import TubeTerms, default_w_bound, ltv_inflation, torque_to_acceleration_bound
@@ -81,18 +81,23 @@ class MPCSettings:
         (RLS with forgetting, physically consistent); ``bias``: the torque bias alone
         (offset-free MPC); ``paper``: the paper's eq.-16 gradient law on ``[ΔA ΔB]`` (with
         ``lam``, ``bias_gain``, ...); ``none``: no adaptation.
-    adapt : "last", "all" or tuple of int
-        Bodies whose inertial parameters adapt (Pinocchio joint indices, 1-based):
-        the last link (which carries any payload), every link, or the given ones.
-    param_memory, bias_memory : float
-        Forgetting memories ``T_π``, ``T_b`` [s] of the parameters and of the bias.
+    adapt : "payload", "payload_com", "last", "all" or tuple of int
+        What adapts: a point-mass payload at the end-effector frame (its mass; with
+        ``payload_com`` also its centre of mass), or all 10 inertial parameters of the last link,
+        of every link, or of the given ones (Pinocchio joint indices, 1-based), in
+        log-Cholesky coordinates (:mod:`~aprmpc.control.inertial_estimator`).
+    param_memory : float
+        Forgetting memory ``T_π`` [s] of the parameters.
+    bias_bandwidth : float
+        Bandwidth ``ω_b`` [rad/s] of the bias filter (a ramp model: the bias and its rate).
     bias : bool
         Estimate the torque bias (with ``estimator="physical"``).
     bias_bound : float
         Bound of the bias estimate, as a fraction of each torque limit.
     mass_prior : float
-        Prior standard deviation of an adapted body's mass beyond its nominal mass, as a
-        fraction of the arm's total mass (how big a payload is plausible).
+        Prior standard deviation of the payload's mass (or the mass scale of an adapted
+        link beyond its nominal mass), as a fraction of the arm's total mass (how big a
+        payload is plausible).
     lam, bias_gain, theta_radius, x_scale_q, x_scale_v, u_scale : float
         The paper's estimator (``estimator="paper"``): λ of eq. 16 on the normalised,
         scaled regressor, the gain γ of its bias, the projection radius, and the regressor
@@ -145,9 +150,9 @@ class MPCSettings:
     r_weight: float | np.ndarray = 0.01
     r_per_inertia: bool = True
     estimator: str = "physical"
-    adapt: str | tuple = "last"
-    param_memory: float = 1.0
-    bias_memory: float = 0.1
+    adapt: str | tuple = "payload"
+    param_memory: float = 0.5
+    bias_bandwidth: float = 20.0
     bias: bool = True
     bias_bound: float = 0.1
     mass_prior: float = 0.5
@@ -189,7 +194,7 @@ class MPCSettings:
             raise ValueError("terminal_weight must be 'ancillary' or 'lqr', "
                              f"got {self.terminal_weight!r}")
         for name in ("kf_bandwidth", "theta_radius", "x_scale_q", "x_scale_v", "u_scale",
-                     "param_memory", "bias_memory", "certify_horizon", "projection_blend",
+                     "param_memory", "bias_bandwidth", "certify_horizon", "projection_blend",
                      "terminal_position", "v_limit_share", "refresh_tol"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
@@ -269,14 +274,18 @@ class RobustAdaptiveMPC(Controller):
     # --------------------------------------------------------------- set-up per run
     def _adapted_joints(self, adapt) -> tuple[int, ...]:
         nj = self.model.njoints
+        if adapt in ("payload", "payload_com"):
+            frame = self.model.frames[self.model.getFrameId(self.robot.ee_frame)]
+            return (int(frame.parentJoint),)
         if adapt == "last":
             return (nj - 1,)
         if adapt == "all":
             return tuple(range(1, nj))
         ids = tuple(int(j) for j in np.atleast_1d(adapt))
         if not ids or any(not 1 <= j < nj for j in ids):
-            raise ValueError(f"adapt must be 'last', 'all' or joint indices in 1..{nj - 1}, "
-                             f"got {adapt!r}")
+            raise ValueError("adapt must be 'payload', 'payload_com', 'last', 'all' or joint "
+                             "indices in "
+                             f"1..{nj - 1}, got {adapt!r}")
         return tuple(sorted(set(ids)))
 
     def _w_bound(self, Minv_samples: np.ndarray) -> np.ndarray:
@@ -370,10 +379,14 @@ class RobustAdaptiveMPC(Controller):
         self._certified_upto = self.table.end
         self._pi_tab = self.inertial.pi.copy() if self.inertial is not None else None
         if self._adapt_ids:
+            scale = self.inertial.block.mass_scale
+            ell = np.array([self._body_length(j) for j in self._adapt_ids])
             self._pi_scale = np.concatenate([
-                b.m_ref * np.array([1.0] + [b.length] * 3 + [b.length**2] * 6)
-                for b in self.inertial.bodies])
+                scale * np.array([1.0] + [e] * 3 + [e**2] * 6) for e in ell])
         self.last_accel_residual = np.zeros(n)
+        # the bias refers to the middle of the last sample; stage j acts over
+        # [t_k + j Ts, t_k + (j+1) Ts]: its middle is (j + 1) Ts later
+        self._bias_dt = self.Ts * (np.arange(Np) + 1.0)
 
     def _certify(self, M_check: int, stride: int) -> None:
         """Check the ancillary loop, the tube, the reference's admissibility and the
@@ -511,17 +524,23 @@ class RobustAdaptiveMPC(Controller):
                 theta_radius=s.theta_radius * float(np.linalg.norm(theta_nom)),
                 bias_gain=s.bias_gain, bias_bound=bias_bound)
         elif s.estimator in ("physical", "bias"):
-            ids = self._adapt_ids if s.estimator == "physical" else ()
             Mii = np.diag(self.robot.mass_matrix(self.robot.q_home))
             total = sum(self.robot.model.inertias[j].mass for j in range(1, self.model.njoints))
-            prior = np.array([self.robot.model.inertias[j].mass + s.mass_prior * total
-                              for j in ids])
-            length = np.array([self._body_length(j) for j in ids])
+            block = None
+            if s.estimator == "physical" and s.adapt in ("payload", "payload_com"):
+                block = PayloadBlock(self.robot.model, self.robot.ee_frame,
+                                     mass_std=s.mass_prior * total,
+                                     com=s.adapt == "payload_com")
+            elif s.estimator == "physical":
+                ids = self._adapt_ids
+                block = BodyBlock(self.robot.model, ids,
+                                  [self.robot.model.inertias[j].mass + s.mass_prior * total
+                                   for j in ids],
+                                  [self._body_length(j) for j in ids])
             self.inertial = InertialEstimator(
-                self.robot.model, ids, self.Ts, memory=s.param_memory,
-                bias=s.bias or s.estimator == "bias", bias_memory=s.bias_memory,
-                bias_bound=self.bias_max, noise=Mii * 1.0, prior_mass=prior,
-                length=length, bias_prior=self.bias_max)
+                self.robot.model, block, self.Ts, memory=s.param_memory,
+                bias=s.bias or s.estimator == "bias", bias_bandwidth=s.bias_bandwidth,
+                bias_bound=self.bias_max, noise=Mii)
 
     def _body_length(self, j: int) -> float:
         """Length scale [m] of body ``j``: the farthest of its centre of mass (×2), the
@@ -691,7 +710,7 @@ class RobustAdaptiveMPC(Controller):
         else:
             U = tab.u[rows].copy()
         if inertial.has_bias:
-            U += inertial.bias
+            U += inertial.bias_ahead(self._bias_dt)
         return U
 
     def _feedforward_nominal(self, r: int) -> np.ndarray:
