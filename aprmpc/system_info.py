@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import platform
 from importlib import metadata
 from pathlib import Path
@@ -26,7 +27,17 @@ def dist_version(dist: str) -> str:
         return "not installed"
 
 
+@functools.lru_cache(maxsize=1)
+def _package_versions() -> tuple[tuple[str, str], ...]:
+    return tuple(_versions().items())
+
+
 def package_versions() -> dict[str, str]:
+    """Versions of Python and the packages aprmpc rests on (read once per process)."""
+    return dict(_package_versions())
+
+
+def _versions() -> dict[str, str]:
     """Versions of the packages a run depends on."""
     out = {"python": platform.python_version()}
     for dist in ("aprmpc", "pin", "proxsuite", "numpy", "scipy", "example-robot-data"):

@@ -1,0 +1,163 @@
+"""One campaign run: build the arm, reference, plant and controller of a run spec, run the
+closed loop, and return one row (never raise: a failure is a row with its status).
+
+A run spec is a JSON-friendly dict ``{"arm", "controller", "options", "index", "duration",
+"Ts", "params"}`` (``params`` from :func:`aprmpc.campaign.sampler.sample_params`); its id
+is :func:`run_id`. Statuses:
+
+============== ===========================================================
+``complete``   the run reached its end
+``diverged``   the plant's state went to NaN/inf (the arm was driven unstable)
+``exception``  something raised inside the closed loop (controller or plant)
+``setup_error`` the controller or plant refused to be built (e.g. the tube leaves no
+               admissible input)
+``worker_died`` the process running it died (set by the engine)
+============== ===========================================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import socket
+import time
+import traceback
+from functools import lru_cache
+
+import numpy as np
+
+from ..control.factory import make_controller
+from ..model.robot import RobotModel, load_robot
+from ..records.record import RunRecord
+from ..sim.plant import Plant, perturbed_model
+from ..sim.runner import run
+from ..system_info import package_versions
+from . import sampler
+
+#: default W of APRMPC when its settings cannot be read: 1 % of each torque limit
+DEFAULT_W_SHARE = 0.01
+
+
+def canonical(obj: object) -> str:
+    """Canonical JSON (sorted keys, NaN as the string "nan") used for hashes and storage."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False,
+                      default=str)
+
+
+def run_id(spec: dict) -> str:
+    """16-hex-digit id of a run: the hash of everything that defines it."""
+    keys = ("arm", "controller", "options", "index", "duration", "Ts", "params")
+    return hashlib.sha256(canonical({k: spec[k] for k in keys}).encode()).hexdigest()[:16]
+
+
+@lru_cache(maxsize=16)
+def _robot(arm: str) -> RobotModel:
+    return load_robot(arm)
+
+
+def declared_w(robot: RobotModel, options: dict | None = None) -> np.ndarray:
+    """APRMPC's declared torque box W [N·m] with the campaign's options (its settings'
+    ``w_bound``; 1 % of the limits if they cannot be read)."""
+    try:
+        from ..control.mpc import MPCSettings
+
+        fields = MPCSettings.__dataclass_fields__
+        s = MPCSettings(**{k: v for k, v in (options or {}).items() if k in fields})
+        wb = np.asarray(s.w_bound, float)
+        return wb * robot.tau_max if (s.w_relative and wb.ndim == 0) else wb * np.ones(robot.nv)
+    except Exception:  # the lead may change MPCSettings: fall back to the documented default
+        return DEFAULT_W_SHARE * robot.tau_max
+
+
+_FAILED = re.compile(r"failed at t = ([0-9.eE+-]+) s: (\w+): (.*)", re.S)
+
+
+def _classify(status: str) -> tuple[str, str | None, float | None]:
+    if status == "complete":
+        return "complete", None, None
+    m = _FAILED.match(status)
+    if not m:
+        return "exception", status, None
+    t, kind, msg = float(m.group(1)), m.group(2), m.group(3)
+    if kind == "NonFiniteError" and "plant state diverged" in msg:
+        return "diverged", f"{kind}: {msg}", t
+    return "exception", f"{kind}: {msg}", t
+
+
+def _metrics(record: RunRecord) -> dict:
+    m = record.meta["metrics"]
+    if m.get("samples", 0) < 2:
+        return {"samples": int(m.get("samples", 0))}
+    det = m["constraint_violation_detail"]
+    x = record.x
+    st = m["step_time_us"]
+    return {
+        "samples": int(m["samples"]), "rmse": m["rmse"], "rmse_tail": m["rmse_tail"],
+        "max_abs_error": m["max_abs_error"], "iafv": m["iafv"], "effort": m["effort"],
+        "qp_failures": int(m["qp_failures"]),
+        "terminal_relaxations": int(m["terminal_relaxations"]),
+        "input_limit_hits": int(m["input_limit_hits"]),
+        "constraint_violations": int(m["constraint_violations"]),
+        "violations_position": int(det["position"]), "violations_velocity": int(det["velocity"]),
+        "violations_input": int(det["input"]), "nonfinite_torques": int(m["nonfinite_torques"]),
+        "fallbacks": int(np.sum(record.fallback)),
+        "rejected_measurements": int(np.sum(~np.isfinite(x).all(axis=1))),
+        "step_time_median_us": st["median"], "step_time_p99_us": st["p99"],
+    }
+
+
+def execute(spec: dict, *, record_predictions: bool = False) -> tuple[dict, RunRecord | None]:
+    """Run ``spec``; returns ``(row, record)`` (record None when setup failed)."""
+    start = time.perf_counter()
+    params = spec["params"]
+    row = {"run_id": run_id(spec), "spec_hash": spec.get("spec_hash", ""),
+           "campaign": spec.get("campaign", ""), "arm": spec["arm"],
+           "controller": spec["controller"], "index": int(spec["index"]),
+           "seed": int(params["seed"]), "duration": float(spec["duration"]),
+           "Ts": float(spec["Ts"]), "spec_json": canonical(spec),
+           "worker": f"{socket.gethostname()}:{os.getpid()}",
+           "versions": canonical(package_versions())}
+    record = None
+    try:
+        robot = _robot(spec["arm"])
+        reference = sampler.build_reference(robot, params)
+        config = sampler.build_plant_config(robot, params)
+        kinds = sampler.structural(params)
+        row["faults"] = ",".join(sorted({f["kind"] for f in params["faults"]}))
+        row["structural"] = ",".join(kinds)
+        bound = sampler.torque_bound(robot, params, reference, spec["duration"], spec["Ts"],
+                                     perturbed_model(robot, config))
+        ratio = float(np.max(bound / declared_w(robot, spec.get("aprmpc_options"))))
+        row["w_ratio"] = ratio
+        row["in_w"] = bool(ratio <= 1.0 and not kinds)
+        controller = make_controller(spec["controller"], robot, reference, spec["Ts"],
+                                     **spec.get("options", {}))
+        plant = Plant(robot, config)
+        row["substeps"] = int(plant.substeps(spec["Ts"]))
+    except Exception as exc:
+        row.update(status="setup_error", exception=f"{type(exc).__name__}: {exc}\n"
+                   + traceback.format_exc(limit=4))
+        row["wall_s"] = time.perf_counter() - start
+        row["finished_at"] = time.time()
+        return row, None
+    record = run(controller, plant, spec["duration"], record_predictions=record_predictions,
+                 meta={"campaign_run": row["run_id"], "spec": spec})
+    status, text, t_fail = _classify(record.meta["status"])
+    row.update(status=status, exception=text, failed_at=t_fail, **_metrics(record))
+    row["wall_s"] = time.perf_counter() - start
+    row["finished_at"] = time.time()
+    return row, record
+
+
+def run_one(spec: dict) -> dict:
+    """The row of ``spec`` (what the engine maps over the cluster). Never raises."""
+    try:
+        return execute(spec)[0]
+    except Exception as exc:  # a bug outside the guarded parts: still a row
+        return {"run_id": run_id(spec), "arm": spec.get("arm"),
+                "controller": spec.get("controller"), "index": spec.get("index"),
+                "spec_json": canonical(spec), "status": "exception",
+                "exception": f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}",
+                "finished_at": time.time()}
