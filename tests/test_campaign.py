@@ -1,0 +1,265 @@
+"""Tests of aprmpc.campaign in one process: campaign files, seeded sampling, the Parquet
+dataset, failure rows, reruns and the scoreboard (no dask cluster: see
+test_campaign_dask.py for the distributed parts)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import aprmpc
+from aprmpc import campaign as C
+from aprmpc.campaign import dataset, sampler, spec, worker
+from aprmpc.campaign.scoreboard import render
+
+SMALL = """
+[campaign]
+name = "unit"
+seed = 7
+runs_per_arm = 3
+duration = 0.3
+arms = ["three_link"]
+controllers = ["ctc", "pid-fair"]
+
+[scenario]
+mass_factor = {dist = "uniform", low = 0.8, high = 1.3}
+payload_fraction = {dist = "uniform", low = 0.0, high = 0.2, p = 0.5}
+payload_pickup = {dist = "uniform", low = 0.05, high = 0.2}
+disturbance_share = {dist = "loguniform", low = 0.001, high = 0.03}
+measurement_delay = {dist = "choice", values = [0, 1, 2]}
+actuator_lag = {dist = "uniform", low = 0.005, high = 0.03, p = 0.5}
+elastic_frequency = {dist = "loguniform", low = 30, high = 150, p = 0.5}
+
+[faults.measurement_burst]
+p = 1.0
+start = 0.1
+duration = 0.05
+[faults.torque_loss]
+p = 0.5
+start = 0.1
+duration = 0.1
+[faults.reference_jump]
+p = 0.5
+start = 0.15
+"""
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """The small campaign file, parsed."""
+    path = tmp_path_factory.mktemp("campaign") / "small.toml"
+    path.write_text(SMALL)
+    return C.load_campaign(path)
+
+
+@pytest.fixture(scope="module")
+def done(small, tmp_path_factory):
+    """The small campaign run in this process (workers=0), and its rows."""
+    out = tmp_path_factory.mktemp("out")
+    C.run_campaign(small, out, workers=0, progress=False, print_fn=lambda *a: None)
+    return out, dataset.read_table(out / "runs").to_pylist()
+
+
+# --------------------------------------------------------------------------- files
+def test_default_campaign_file_parses_and_runs_every_registered_controller_but_pid():
+    """campaigns/default.toml is valid, names >= 4 arms and every registered controller
+    except the paper's PID (so a newly registered controller joins by itself)."""
+    s = C.load_campaign(aprmpc.model.robot.ROBOTS_DIR.parent / "campaigns" / "default.toml")
+    assert len(s.arms) >= 4 and s.runs_per_arm * len(s.arms) >= 1000
+    assert s.controllers == [c for c in aprmpc.CONTROLLERS if c != "pid"]
+    assert s.duration == 8.0
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[campaign]\ncontrollers = ['nope']", "unknown controller"),
+    ("[scenario]\nmass = 1.0", "unknown dimension 'mass'"),
+    ("[scenario]\nmass_factor = {dist = 'gauss'}", "unknown dist"),
+    ("[scenario]\nmass_factor = {dist = 'uniform', low = 2, high = 1}", "low must be <= high"),
+    ("[scenario]\nmass_factor = {dist = 'uniform', low = 1}", "missing ['high']"),
+    ("[faults.meteor]\np = 1", "unknown fault 'meteor'"),
+    ("[faults.torque_loss]\np = 2", "p must be in"),
+    ("[campaign]\nrun = 3", "unknown key"),
+    ("[campaign\n", "not valid TOML"),
+])
+def test_bad_campaign_files_say_what_is_wrong(tmp_path, text, words):
+    """Each mistake in a campaign file raises ValueError naming it."""
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as info:
+        C.load_campaign(path)
+    assert words in str(info.value)
+
+
+def test_spec_hash_ignores_the_run_count(small):
+    """Asking for more runs keeps the hash (the campaign extends), any other change not."""
+    import dataclasses
+
+    assert dataclasses.replace(small, runs_per_arm=99).spec_hash() == small.spec_hash()
+    assert dataclasses.replace(small, seed=8).spec_hash() != small.spec_hash()
+
+
+# --------------------------------------------------------------------------- sampling
+def test_sampling_is_reproducible_and_independent_per_dimension(small, three_link):
+    """The same (seed, arm, index) gives the same params; another index other params; a
+    dimension added to the file leaves the others' draws unchanged."""
+    a = sampler.sample_params(small, "three_link", three_link, 1)
+    assert sampler.sample_params(small, "three_link", three_link, 1) == a
+    assert sampler.sample_params(small, "three_link", three_link, 2) != a
+    import dataclasses
+
+    more = dataclasses.replace(small, scenario={**small.scenario, "noise_q": spec.Dist.parse(
+        {"dist": "uniform", "low": 1e-4, "high": 2e-4}, "x")})
+    b = sampler.sample_params(more, "three_link", three_link, 1)
+    assert b["noise_q"] > 0
+    assert {k: v for k, v in b.items() if k != "noise_q"} == {
+        k: v for k, v in a.items() if k != "noise_q"}
+
+
+def test_distributions_respect_their_bounds_and_p():
+    """uniform stays in [low, high], p = 0 gives the off value, choice only its values."""
+    rng = np.random.default_rng(0)
+    u = spec.Dist.parse({"dist": "uniform", "low": 2.0, "high": 3.0}, "u")
+    assert all(2.0 <= x <= 3.0 for x in u.sample(rng, 200))
+    off = spec.Dist.parse({"dist": "uniform", "low": 2.0, "high": 3.0, "p": 0.0}, "u")
+    assert off.sample(rng, off="OFF") == "OFF"
+    ch = spec.Dist.parse({"dist": "choice", "values": [1, 2], "weights": [0, 1]}, "c")
+    assert set(ch.sample(rng, 50)) == {2}
+
+
+def test_plan_pairs_every_controller_with_the_same_scenario(small):
+    """Each scenario index is run by every controller with identical params."""
+    plan = C.plan_runs(small)
+    assert len(plan) == 3 * 2
+    by_index = {}
+    for s in plan.values():
+        by_index.setdefault(s["index"], []).append(s)
+    for runs in by_index.values():
+        assert {r["controller"] for r in runs} == {"ctc", "pid-fair"}
+        assert runs[0]["params"] == runs[1]["params"]
+
+
+# --------------------------------------------------------------------------- dataset
+def test_dataset_read_back_equals_what_was_computed(tmp_path, small):
+    """Rows written by write_batch and read back are equal, field by field (NaN and None
+    included), and the part file is a plain Parquet file."""
+    rows = [worker.run_one(s) for s in list(C.plan_runs(small).values())[:3]]
+    rows[0]["rmse_tail"] = float("nan")
+    path = dataset.write_batch(tmp_path, rows)
+    back = dataset.read_table(tmp_path).to_pylist()
+    assert len(back) == len(rows)
+    for got, want in zip(back, rows, strict=True):
+        for key in dataset.RUN_SCHEMA.names:
+            a, b = got[key], want.get(key)
+            if isinstance(b, float) and math.isnan(b):
+                assert math.isnan(a)
+            else:
+                assert a == b, key
+    assert pq.read_table(path).num_rows == 3
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_dataset_keeps_the_first_row_of_a_duplicated_id(tmp_path):
+    """Two parts holding the same run id read back as one row (the first)."""
+    dataset.write_batch(tmp_path, [{"run_id": "a", "status": "complete"}])
+    dataset.write_batch(tmp_path, [{"run_id": "a", "status": "exception"},
+                                   {"run_id": "b", "status": "complete"}])
+    rows = dataset.read_table(tmp_path).to_pylist()
+    assert [(r["run_id"], r["status"]) for r in rows] == [("a", "complete"), ("b", "complete")]
+    assert dataset.finished_ids(tmp_path) == {"a", "b"}
+
+
+def test_stale_temporary_files_are_ignored_and_cleaned(tmp_path):
+    """A half-written batch (its .tmp file) is never read and is removed by the engine."""
+    dataset.write_batch(tmp_path, [{"run_id": "a"}])
+    (tmp_path / ".part-x.parquet.tmp").write_bytes(b"PAR1 garbage")
+    assert dataset.finished_ids(tmp_path) == {"a"}
+    assert dataset.clean_stale(tmp_path) == 1
+
+
+# --------------------------------------------------------------------------- runs
+def test_campaign_rows_are_complete_and_carry_their_parameters(done, small):
+    """Every planned run has one row with its status, metrics and the spec it ran."""
+    _, rows = done
+    plan = C.plan_runs(small)
+    assert sorted(r["run_id"] for r in rows) == sorted(plan)
+    for r in rows:
+        assert r["status"] in ("complete", "diverged", "exception", "setup_error")
+        s = json.loads(r["spec_json"])
+        assert worker.run_id(s) == r["run_id"]
+        assert s["params"] == plan[r["run_id"]]["params"]
+        assert "measurement_burst" in r["faults"]
+        if r["status"] == "complete":
+            assert r["samples"] == 30 and r["rejected_measurements"] >= 1
+            assert r["nonfinite_torques"] == 0
+
+
+def test_resume_skips_every_finished_run(done, small):
+    """Running the finished campaign again runs nothing and adds no row."""
+    out, rows = done
+    n_parts = len(dataset.parts(out / "runs"))
+    summary = C.run_campaign(small, out, workers=0, progress=False, print_fn=lambda *a: None)
+    assert summary["done"] == 0 and summary["skipped"] == len(rows)
+    assert len(dataset.parts(out / "runs")) == n_parts
+
+
+def test_a_run_that_raises_is_a_row_with_its_status(tmp_path, small):
+    """A controller that refuses its options gives a setup_error row with the exception
+    text; a crash inside fn is an exception row (map_runs' guard)."""
+    import dataclasses
+
+    bad = dataclasses.replace(small, options={"pid-fair": {"bandwidth": -1.0}})
+    C.run_campaign(bad, tmp_path, workers=0, progress=False, scoreboard=False,
+                   print_fn=lambda *a: None)
+    rows = dataset.read_table(tmp_path / "runs").to_pylist()
+    refused = [r for r in rows if r["controller"] == "pid-fair"]
+    assert refused and all(r["status"] == "setup_error" for r in refused)
+    assert all("bandwidth must be > 0" in r["exception"] for r in refused)
+    res = C.map_runs(_boom, {"x": 1}, workers=0, out=tmp_path / "boom", progress=False,
+                     schema=None)
+    assert res["x"]["status"] == "exception" and "ZeroDivisionError" in res["x"]["exception"]
+    assert dataset.read_table(tmp_path / "boom").to_pylist()[0]["status"] == "exception"
+
+
+def _boom(spec):
+    return {"value": 1 / 0}
+
+
+def test_rerun_reproduces_the_stored_row_and_writes_a_record(done, tmp_path):
+    """--rerun's library call gives the same metrics as the row and a loadable record."""
+    out, rows = done
+    row = next(r for r in rows if r["status"] == "complete")
+    stored, fresh, path = C.rerun(out, row["run_id"], tmp_path)
+    for key in ("rmse_tail", "iafv", "input_limit_hits", "fallbacks", "rejected_measurements"):
+        assert fresh[key] == stored[key]
+    rec = aprmpc.load_record(path)
+    assert rec.meta["campaign_run"] == row["run_id"]
+
+
+def test_cli_rerun_and_usage_errors(done, tmp_path, capsys):
+    """The CLI reruns a run (exit 0, says it reproduces), and exits 2 on usage errors."""
+    from aprmpc.cli.campaign import main
+
+    out, rows = done
+    assert main(["--rerun", str(out), rows[0]["run_id"], "--record", str(tmp_path)]) == 0
+    assert "reproduces its row" in capsys.readouterr().out
+    assert main(["--rerun", str(out), "nope"]) == 2
+    assert main(["--config", "x.toml"]) == 2
+    assert main(["--config", "missing.toml", "--out", str(tmp_path)]) == 2
+    assert main(["--runs", "3"]) == 2
+
+
+def test_scoreboard_lists_every_controller_and_a_rerun_command(done):
+    """The scoreboard has a row per controller, the worst runs' rerun commands, the
+    targets section and figures that exist."""
+    out, _ = done
+    text = render(out)
+    for c in ("ctc", "pid-fair"):
+        assert f"| {c} |" in text
+    assert f"--rerun {out} " in text
+    assert "## APRMPC's targets" in text
+    assert (out / "scoreboard.md").is_file()
+    assert (out / "figures" / "tail_rmse_ecdf.png").stat().st_size > 1000
