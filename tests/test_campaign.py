@@ -187,7 +187,7 @@ def test_campaign_rows_are_complete_and_carry_their_parameters(done, small):
     plan = C.plan_runs(small)
     assert sorted(r["run_id"] for r in rows) == sorted(plan)
     for r in rows:
-        assert r["status"] in ("complete", "diverged", "exception", "setup_error")
+        assert r["status"] in ("complete", "diverged", "exception", "setup_error", "timeout")
         s = json.loads(r["spec_json"])
         assert worker.run_id(s) == r["run_id"]
         assert s["params"] == plan[r["run_id"]]["params"]
@@ -222,6 +222,13 @@ def test_a_run_that_raises_is_a_row_with_its_status(tmp_path, small):
                      schema=None)
     assert res["x"]["status"] == "exception" and "ZeroDivisionError" in res["x"]["exception"]
     assert dataset.read_table(tmp_path / "boom").to_pylist()[0]["status"] == "exception"
+
+
+def test_a_run_over_its_wall_budget_is_a_timeout_row(small):
+    """A budget of 0 s stops the loop at its first step: status timeout, partial metrics."""
+    s = next(iter(C.plan_runs(small).values()))
+    row = worker.run_one({**s, "max_wall_s": 1e-9})
+    assert row["status"] == "timeout" and "budget" in row["exception"]
 
 
 def _boom(spec):

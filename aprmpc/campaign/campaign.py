@@ -50,7 +50,8 @@ def plan_runs(spec: CampaignSpec, runs_per_arm: int | None = None) -> dict[str, 
                 s = {"campaign": spec.name, "spec_hash": h, "arm": arm, "controller": name,
                      "options": spec.options.get(name, {}), "index": i,
                      "duration": spec.duration, "Ts": spec.Ts, "params": params,
-                     "aprmpc_options": spec.options.get("aprmpc", {})}
+                     "aprmpc_options": spec.options.get("aprmpc", {}),
+                     "max_wall_s": spec.max_wall_s}
                 out[run_id(s)] = s
     return out
 

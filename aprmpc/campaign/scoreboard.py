@@ -22,7 +22,7 @@ from ..records.record import _atomic_write
 from . import dataset
 from .campaign import rerun_command
 
-FAILED = ("diverged", "exception", "setup_error", "worker_died")
+FAILED = ("diverged", "exception", "setup_error", "timeout", "worker_died")
 
 
 def load_rows(out: str | Path, spec_hash: str | None = None) -> list[dict]:
@@ -59,9 +59,9 @@ def controller_table(rows: list[dict], controllers: list[str]) -> str:
     """Markdown: per controller, statuses and the counts of bad events (runs with ≥ 1 / total
     samples)."""
     head = ("| controller | runs | complete | diverged | exceptions | setup errors | "
-            "worker died | NaN torques | fallbacks | rejected meas. | input-limit hits | "
+            "timeout | worker died | NaN torques | fallbacks | rejected meas. | input-limit hits | "
             "state violations | tail RMSE median | p95 |")
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for c in controllers:
         rs = [r for r in rows if r["controller"] == c]
         st = defaultdict(int)
@@ -69,7 +69,7 @@ def controller_table(rows: list[dict], controllers: list[str]) -> str:
             st[r["status"]] += 1
         tails = [_tail(r) for r in rs]
         cells = [c, len(rs), st["complete"], st["diverged"], st["exception"], st["setup_error"],
-                 st["worker_died"]]
+                 st["timeout"], st["worker_died"]]
         for key in ("nonfinite_torques", "fallbacks", "rejected_measurements",
                     "input_limit_hits", "constraint_violations"):
             n, tot = _count(rs, key)

@@ -11,6 +11,7 @@ A campaign file is TOML::
     arms = ["three_link", "ur5", "panda", "ur10"]
     controllers = "all"      # every name of aprmpc.CONTROLLERS, or a list of names
     exclude_controllers = ["pid"]
+    max_wall_s = 60.0        # wall-time budget of one run [s]; beyond it: status "timeout"
 
     [controllers.aprmpc]     # keyword options of make_controller, per controller
     Np = 10
@@ -196,6 +197,7 @@ class CampaignSpec:
     options: dict = field(default_factory=dict)
     scenario: dict = field(default_factory=dict)
     faults: dict = field(default_factory=dict)
+    max_wall_s: float = 60.0
     source: str = ""
 
     def spec_hash(self) -> str:
@@ -237,7 +239,7 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
                          "controllers, scenario, faults")
     c = dict(data.get("campaign", {}))
     keys = {"name", "seed", "runs_per_arm", "duration", "Ts", "arms", "controllers",
-            "exclude_controllers"}
+            "exclude_controllers", "max_wall_s"}
     if set(c) - keys:
         raise ValueError(f"[campaign]: unknown key(s) {sorted(set(c) - keys)}; keys are "
                          f"{sorted(keys)}")
@@ -247,7 +249,7 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
         Ts=float(c.get("Ts", 0.01)), arms=[str(a) for a in c.get("arms", ["three_link"])],
         controllers=_resolve_controllers(c.get("controllers", "all"),
                                          c.get("exclude_controllers", [])),
-        source=source)
+        max_wall_s=float(c.get("max_wall_s", 60.0)), source=source)
     if spec.runs_per_arm < 0 or not (spec.duration > 0 and spec.Ts > 0):
         raise ValueError("[campaign]: runs_per_arm must be >= 0, duration and Ts > 0")
     if not spec.arms:

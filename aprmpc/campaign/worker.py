@@ -11,8 +11,14 @@ is :func:`run_id`. Statuses:
 ``exception``  something raised inside the closed loop (controller or plant)
 ``setup_error`` the controller or plant refused to be built (e.g. the tube leaves no
                admissible input)
+``timeout``    the run used more wall time than its budget (``max_wall_s``)
 ``worker_died`` the process running it died (set by the engine)
 ============== ===========================================================
+
+The wall-time budget is checked at every control step (a proxy of the controller raises
+:class:`RunTimeout` inside the closed loop, which the runner records as a failure), so a
+controller stuck in very slow steps cannot hold a worker for ever; a single step that never
+returns is not caught.
 """
 
 from __future__ import annotations
@@ -71,6 +77,27 @@ def declared_w(robot: RobotModel, options: dict | None = None) -> np.ndarray:
         return DEFAULT_W_SHARE * robot.tau_max
 
 
+class RunTimeout(RuntimeError):
+    """A run exceeded its wall-time budget."""
+
+
+class _Budgeted:
+    """The controller, with a wall-time budget checked before every step."""
+
+    def __init__(self, controller, budget_s: float) -> None:
+        self._inner = controller
+        self._deadline = time.perf_counter() + budget_s
+        self._budget = budget_s
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def step(self, t, x):
+        if time.perf_counter() > self._deadline:
+            raise RunTimeout(f"wall-time budget of {self._budget:g} s exceeded")
+        return self._inner.step(t, x)
+
+
 _FAILED = re.compile(r"failed at t = ([0-9.eE+-]+) s: (\w+): (.*)", re.S)
 
 
@@ -83,6 +110,8 @@ def _classify(status: str) -> tuple[str, str | None, float | None]:
     t, kind, msg = float(m.group(1)), m.group(2), m.group(3)
     if kind == "NonFiniteError" and "plant state diverged" in msg:
         return "diverged", f"{kind}: {msg}", t
+    if kind == "RunTimeout":
+        return "timeout", f"{kind}: {msg}", t
     return "exception", f"{kind}: {msg}", t
 
 
@@ -142,6 +171,9 @@ def execute(spec: dict, *, record_predictions: bool = False) -> tuple[dict, RunR
         row["wall_s"] = time.perf_counter() - start
         row["finished_at"] = time.time()
         return row, None
+    budget = spec.get("max_wall_s")
+    if budget:
+        controller = _Budgeted(controller, float(budget))
     record = run(controller, plant, spec["duration"], record_predictions=record_predictions,
                  meta={"campaign_run": row["run_id"], "spec": spec})
     status, text, t_fail = _classify(record.meta["status"])
