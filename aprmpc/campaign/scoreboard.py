@@ -41,7 +41,8 @@ def _tail(r: dict) -> float:
 
 
 def _q(values: list[float], p: float) -> float:
-    return float(np.percentile(values, p)) if values else math.nan
+    """Percentile by nearest rank (no interpolation: a failed run's ∞ stays ∞)."""
+    return float(np.percentile(values, p, method="inverted_cdf")) if values else math.nan
 
 
 def _fmt(x: float) -> str:
