@@ -72,3 +72,35 @@ def velocity_gain(robot: aprmpc.RobotModel, bandwidth: float, t0: float = 0.0) -
     J = 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(q)))
     n = robot.nv
     return np.hstack([np.zeros((n, n)), -np.diag(J * bandwidth)])
+
+
+class AccelerationDisturbance:
+    """A plant disturbance that adds the acceleration ``a[k]`` (held over sample ``k``)
+    to the arm: the torque ``M(q) a[k]`` of the plant's own inertia, evaluated at every
+    integrator stage, so the plant's acceleration is exactly the model's plus ``a[k]``.
+
+    Parameters
+    ----------
+    robot : RobotModel
+        The plant's arm (its inertia must be the plant's: use it with a nominal plant).
+    a : ndarray, shape (K, nv)
+        Accelerations [rad/s²] of samples ``k0, k0 + 1, ...``.
+    Ts, t0 : float
+        Sampling time and time of ``a[0]`` [s].
+    """
+
+    def __init__(self, robot, a, Ts: float = TS, t0: float = 0.0) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = robot.model.copy()
+        self.data = self.model.createData()
+        self.a, self.Ts, self.t0 = np.asarray(a, dtype=float), Ts, t0
+
+    def __call__(self, t, q, v):
+        k = int(np.floor((t - self.t0) / self.Ts + 1e-9))
+        if k < 0 or k >= len(self.a):
+            return np.zeros(self.model.nv)
+        M = self._pin.crba(self.model, self.data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        return M @ self.a[k]

@@ -1,5 +1,5 @@
-"""Terminal ingredients (Assumption A2): the DARE solution, and the terminal box inside
-the invariant, admissible ellipsoid."""
+"""The terminal set and weight: admissible and invariant for the model actually used, along
+the reference, and the recursive feasibility they give."""
 
 from __future__ import annotations
 
@@ -7,105 +7,200 @@ import itertools
 
 import numpy as np
 import pytest
-from _factories import mpc_weights, reference_start_model
+from _factories import TS, AccelerationDisturbance
 
 import aprmpc
-from aprmpc.control.terminal import lqr, riccati_residual, terminal_box
+from aprmpc.control.ancillary import InertiaShapedGain
+from aprmpc.control.terminal import invariance_gap, lqr, riccati_residual, terminal_set
+from aprmpc.exceptions import InfeasibleSettings
 
 
-@pytest.fixture(scope="module")
-def arm(three_link):
-    """``(A, B, Q, R, H, K)`` of the three-link arm's ZOH model at the reference's start
-    with the MPC's default weights."""
-    A, B = reference_start_model(three_link)
-    Q, R = mpc_weights(three_link)
-    H, K = lqr(A, B, Q, R)
-    return A, B, Q, R, H, K
+@pytest.fixture(scope="module", params=["three_link", "panda"])
+def controller(request, robots):
+    robot = robots[request.param]
+    return aprmpc.APRMPC(robot, aprmpc.default_reference(robot), TS)
 
 
-@pytest.fixture(scope="module")
-def box(arm, three_link):
-    """A terminal box with the MPC's kind of margins: 250 N·m on K e, 3 rad/s on speeds."""
-    *_, H, K = arm
-    u_margin = np.full(3, 250.0)
-    x_margin = np.concatenate([np.full(3, np.inf), three_link.v_max])
-    b, alpha = terminal_box(H, K, u_margin, x_margin)
-    return b, alpha, u_margin, x_margin
+def _entries(ctrl, times):
+    """Table rows of the grid indices of ``times`` [s] (computed on demand)."""
+    tab = ctrl.table
+    for t in times:
+        k = round(t / TS)
+        tab.ensure(k)
+        yield k, tab.rows(k, 1).start
 
 
-def _on_ellipsoid(H, alpha, n_points, rng):
-    """Points e with eᵀ H e = α, spread over the ellipsoid's surface."""
-    L = np.linalg.cholesky(H)  # H = L Lᵀ, e = sqrt(α) L⁻ᵀ z / |z|
-    z = rng.standard_normal((n_points, H.shape[0]))
-    z /= np.linalg.norm(z, axis=1, keepdims=True)
-    return np.sqrt(alpha) * np.linalg.solve(L.T, z.T).T
+def _vertices(ctrl):
+    """The vertices ``V z`` of X_f (z ∈ {±β}), shape (2^(2n), 2n); capped for large n."""
+    beta = ctrl.terminal.beta
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=len(beta))))
+    if len(signs) > 4096:
+        signs = signs[np.random.default_rng(0).choice(len(signs), 4096, replace=False)]
+    return (signs * beta) @ ctrl.gain.V.T
 
 
-def test_lqr_solves_the_riccati_equation(arm):
-    """H solves the DARE: (A+BK)ᵀH(A+BK) − H + Q + KᵀRK = 0 (A2 with equality)."""
-    A, B, Q, R, H, K = arm
-    AK = A + B @ K
-    S = AK.T @ H @ AK - H + Q + K.T @ R @ K
-    assert np.abs(S).max() < 1e-8 * np.abs(H).max()
-    assert abs(riccati_residual(A, B, Q, R, H, K)) < 1e-8 * np.abs(H).max()
+def test_terminal_box_is_invariant_for_every_closed_loop_along_the_reference(controller):
+    """For the true A_K = A + B K and residual D' of 40 reference points (not the certified
+    bound of their deviation), the image of X_f plus the propagated disturbance stays in
+    X_f: |V⁻¹A_K V| β + |V⁻¹D'| + c ≤ β componentwise (the exact hull of a box's image)."""
+    ctrl = controller
+    g, tab, term = ctrl.gain, ctrl.table, ctrl.terminal
+    Np = ctrl.Np
+    c = (np.abs(np.linalg.matrix_power(np.diag(g.poles), Np - 1) @ g.V_inv @ g.B_tilde)
+         @ ctrl.a_eff_cert) + ctrl.eps
+    for _, r in _entries(ctrl, np.linspace(0.0, 9.0, 40)):
+        AK = tab.A[r] + tab.B[r] @ tab.K[r]
+        image = (np.abs(g.V_inv @ AK @ g.V) @ (term.beta + c)
+                 + np.abs(g.V_inv @ tab.D_res[r]))
+        assert np.all(image <= term.beta)
 
 
-def test_lqr_gain_is_optimal_and_stabilising(arm):
-    """K = −(R + BᵀHB)⁻¹BᵀHA, H is symmetric positive definite and A+BK is Schur."""
-    A, B, _Q, R, H, K = arm
-    np.testing.assert_allclose(K, -np.linalg.solve(R + B.T @ H @ B, B.T @ H @ A), rtol=1e-9)
-    np.testing.assert_array_equal(H, H.T)
-    assert np.linalg.eigvalsh(H).min() > 0
-    assert max(abs(np.linalg.eigvals(A + B @ K))) < 1
+def test_terminal_law_keeps_the_real_arm_in_the_set(controller, robots):
+    """One step of the terminal law u = u_m + v_m + K_m e on the real nonlinear arm from
+    every vertex of X_f (around the reference at 12 times) lands inside X_f again."""
+    ctrl = controller
+    robot = ctrl.robot
+    tab, term = ctrl.table, ctrl.terminal
+    plant = aprmpc.Plant(robot)
+    verts = _vertices(ctrl)[::8]
+    for k, r in _entries(ctrl, np.linspace(1.0, 8.0, 12)):
+        x_r, x_next = tab.xr[r], tab.xr[r + 1]
+        for e in verts:
+            plant.reset(x_r + e, k * TS)
+            x1 = plant.step(tab.u[r] + tab.v_term[r] + tab.K[r] @ e, TS)
+            assert term.contains(x1 - x_next)
 
 
-def test_riccati_residual_detects_a_wrong_terminal_weight(arm):
-    """riccati_residual is positive (A2 violated) for H/2 in place of the DARE solution."""
-    A, B, Q, R, H, K = arm
-    assert riccati_residual(A, B, Q, R, 0.5 * H, K) > 1e-3 * np.abs(Q).max()
+def test_terminal_set_is_admissible_along_the_reference(controller):
+    """At 40 reference points every vertex e of X_f keeps the state inside the tightened
+    state set of the last stage and the terminal law's torque, plus the bias bound and the
+    tube's torque tightening, inside the torque limits."""
+    ctrl = controller
+    tab = ctrl.table
+    n, Np = ctrl.nv, ctrl.Np
+    verts = _vertices(ctrl)
+    lo, hi = ctrl.x_lo + ctrl.hx[Np], ctrl.x_hi - ctrl.hx[Np]
+    for _, r in _entries(ctrl, np.linspace(0.0, 9.0, 40)):
+        x = tab.xr[r] + verts
+        assert np.all((x >= lo) & (x <= hi))
+        K = tab.K[r]
+        ut = tab.u_tight[r, Np] + np.abs(K @ ctrl.gain.V) @ ctrl.eps
+        torque = np.abs(tab.u[r] + tab.v_term[r] + verts @ K.T) + ctrl.bias_max + ut
+        assert np.all(torque <= ctrl.tau_max)
 
 
-def test_box_lies_inside_the_ellipsoid(arm, box):
-    """bᵀ|H|b = α, and every vertex of the box satisfies eᵀHe <= α."""
-    *_, H, _K = arm
-    b, alpha, *_ = box
-    assert b @ np.abs(H) @ b == pytest.approx(alpha, rel=1e-12)
-    for signs in itertools.product((-1.0, 1.0), repeat=len(b)):
-        v = np.array(signs) * b
-        assert v @ H @ v <= alpha * (1 + 1e-12)
+def test_terminal_weight_satisfies_a2_along_the_reference(controller):
+    """A2 with the terminal law: (A+BK)ᵀH(A+BK) − H + Q + KᵀRK ⪯ 0 at 40 reference points
+    (relative to ‖H‖); the Lyapunov weight before its scaling γ does not satisfy it
+    somewhere when γ > 1."""
+    ctrl = controller
+    tab = ctrl.table
+    worst, worst_unscaled = -np.inf, -np.inf
+    for _, r in _entries(ctrl, np.linspace(0.0, 9.0, 40)):
+        A, B, K = tab.A[r], tab.B[r], tab.K[r]
+        worst = max(worst, riccati_residual(A, B, ctrl.Q, ctrl.R, ctrl.H, K))
+        worst_unscaled = max(worst_unscaled, riccati_residual(
+            A, B, ctrl.Q, ctrl.R, ctrl.H / ctrl.terminal_gamma, K))
+    assert worst <= 1e-9 * np.abs(ctrl.H).max()
+    if ctrl.terminal_gamma > 1.0 + 1e-6:
+        assert worst_unscaled > 0
 
 
-def test_ellipsoid_points_satisfy_the_margins(arm, box):
-    """Every point of {eᵀHe <= α} keeps |K e| within u_margin and |e_i| within x_margin,
-    and the tightest margin is attained (α is the largest such level)."""
-    *_, H, K = arm
-    _b, alpha, u_margin, x_margin = box
-    e = _on_ellipsoid(H, alpha, 20000, np.random.default_rng(2))
-    assert np.all(np.abs(e @ K.T) <= u_margin * (1 + 1e-9))
-    assert np.all(np.abs(e) <= x_margin * (1 + 1e-9))
-    # the maximiser of c·e on the ellipsoid for the binding row reaches its margin
-    rows = np.vstack([K, np.eye(H.shape[0])])
-    margins = np.concatenate([u_margin, x_margin])
-    reach = np.sqrt(alpha * np.einsum("ij,jk,ik->i", rows, np.linalg.inv(H), rows))
-    assert np.min(margins / reach) == pytest.approx(1.0, rel=1e-9)
+def test_lqr_option_satisfies_the_riccati_equation(robots):
+    """terminal_weight='lqr' uses the DARE of the reference's first linearisation, whose
+    residual with its own gain is zero."""
+    robot = robots["three_link"]
+    ctrl = aprmpc.APRMPC(robot, aprmpc.default_reference(robot), TS, terminal_weight="lqr")
+    tab = ctrl.table
+    tab.ensure(0)
+    r = tab.rows(0, 1).start
+    H, K = lqr(tab.A[r], tab.B[r], ctrl.Q, ctrl.R)
+    np.testing.assert_allclose(ctrl.H, H, rtol=1e-10)
+    assert abs(riccati_residual(tab.A[r], tab.B[r], ctrl.Q, ctrl.R, H, K)) < 1e-8 * H.max()
 
 
-def test_ellipsoid_is_invariant_under_the_lqr_law(arm, box):
-    """e in {eᵀHe <= α} stays in it under e⁺ = (A + BK) e."""
-    A, B, _Q, _R, H, K = arm
-    _, alpha, *_ = box
-    e = _on_ellipsoid(H, alpha, 5000, np.random.default_rng(3))
-    e_next = e @ (A + B @ K).T
-    assert np.all(np.einsum("ij,jk,ik->i", e_next, H, e_next) <= alpha * (1 + 1e-12))
+def test_impossible_terminal_set_names_the_joint():
+    """When no admissible box is invariant (a disturbance term larger than the room) the
+    error names the joint and the setting to change."""
+    g = InertiaShapedGain(2, TS)
+    c = np.full(4, 1.0)
+    KV = np.ones((1, 2, 4))
+    with pytest.raises(InfeasibleSettings, match="joint .*w_bound"):
+        terminal_set(g, c, np.zeros(4), np.zeros((4, 4)), np.full(4, 0.01), KV,
+                     np.full((1, 2), 1.0))
 
 
-def test_mpc_terminal_weight_solves_the_dare_of_its_model(three_link):
-    """The MPC's H and K_lqr satisfy A2 for the ZOH model at the reference's start, and
-    its terminal box lies inside {eᵀHe <= terminal_alpha}."""
-    mpc = aprmpc.APRMPC(three_link, aprmpc.default_reference(three_link))
-    A, B = reference_start_model(three_link)
-    Q, R = mpc_weights(three_link)
-    assert abs(riccati_residual(A, B, Q, R, mpc.H, mpc.K_lqr)) < 1e-8 * np.abs(mpc.H).max()
-    b, alpha = mpc.terminal_halfwidth, mpc.terminal_alpha
-    assert b.shape == (three_link.nx,) and np.all(b > 0)
-    assert b @ np.abs(mpc.H) @ b <= alpha * (1 + 1e-12)
+def test_lp_solution_is_invariant_with_its_certified_bounds():
+    """The LP's β satisfies the invariance condition it was built with (gap ≥ 0)."""
+    g = InertiaShapedGain(2, TS)
+    c, d = np.full(4, 1e-4), np.full(4, 1e-6)
+    dA = np.full((4, 4), 1e-4)
+    term = terminal_set(g, c, d, dA, np.full(4, 0.05), np.full((3, 2, 4), 100.0),
+                        np.full((3, 2), 5.0))
+    assert np.all(invariance_gap(g, c, d, dA, term.beta) >= -1e-12)
+    assert np.all(term.beta >= term.beta_min - 1e-12)
+
+
+# --------------------------------------------------------------------------- feasibility
+def _table_plant_run(ctrl, a_seq, steps):
+    """Closed loop on the controller's own error model (the setting of Theorem 2):
+    e⁺ = A_k e + B_k (τ − u_k) + D_k + B̃_k a_k with the table's (A, B, D) and B̃ = B M."""
+    ctrl.reset()
+    tab, n = ctrl.table, ctrl.nv
+    x = np.concatenate([ctrl.ref_internal(0.0)[0], np.zeros(n)])
+    status, enforced = [], []
+    for k in range(steps):
+        tau = ctrl.step(k * TS, x)
+        status.append(ctrl.info.qp_status)
+        enforced.append(ctrl.info.terminal)
+        r = tab.rows(k, 1).start
+        e = x - tab.xr[r]
+        Bt = tab.B[r] @ np.linalg.inv(tab.Minv[r])
+        e1 = tab.A[r] @ e + tab.B[r] @ (tau - tab.u[r]) + tab.D[r] + Bt @ a_seq[k]
+        x = tab.xr[r + 1] + e1
+    return np.array(status), np.array(enforced)
+
+
+@pytest.mark.slow
+def test_recursive_feasibility_on_the_model_with_disturbances_in_w(robots):
+    """On the controller's own model with accelerations drawn inside W (estimator off, as
+    Theorem 2 assumes a fixed model): once the terminal set is first enforced, every later
+    QP is solved with it — no relaxation, soft solve or fallback — over 4 s and 5 seeds."""
+    robot = robots["three_link"]
+    ctrl = aprmpc.APRMPC(robot, aprmpc.default_reference(robot), TS, estimator="none")
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        a = rng.uniform(-ctrl.a_bar, ctrl.a_bar, (400, robot.nv))
+        status, enforced = _table_plant_run(ctrl, a, 400)
+        first = int(np.argmax(enforced))
+        assert enforced.any() and first < 50
+        assert np.all(enforced[first:]) and np.all(status[first:] == 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["three_link", "panda"])
+def test_real_arm_stays_feasible_and_admissible_with_disturbances_in_w(robots, name):
+    """On the real nonlinear arm with accelerations drawn inside 95 % of W every sample (the
+    rest of W covers the model's own linearisation error): after the start-up the terminal
+    set stays enforced (status 0), the true state never leaves X, no torque demand exceeds
+    the limits and no one-step residual leaves W. (While the arm starts at rest behind a
+    moving reference the error is large and so is the linearisation error: the residual
+    may leave W in the first samples, which is why the claims start at 0.5 s.)"""
+    robot = robots[name]
+    ref = aprmpc.default_reference(robot)
+    ctrl = aprmpc.APRMPC(robot, ref, TS, estimator="none")
+    a_max = 0.95 * ctrl.a_bar
+    a = np.random.default_rng(11).uniform(-a_max, a_max, (400, robot.nv))
+    plant = aprmpc.Plant(robot, aprmpc.PlantConfig(
+        disturbance=AccelerationDisturbance(robot, a, TS)))
+    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]))
+    ctrl.reset()
+    lo, hi = np.r_[robot.q_min, -robot.v_max], np.r_[robot.q_max, robot.v_max]
+    for k in range(400):
+        tau = ctrl.step(k * TS, x)
+        if k >= 50:
+            assert ctrl.info.qp_status == 0 and ctrl.info.terminal
+            assert not ctrl.info.w_exit
+            assert np.all(np.abs(ctrl.info.demand) <= robot.tau_max)
+        x = plant.step(tau, TS)
+        assert np.all((plant.x >= lo) & (plant.x <= hi))

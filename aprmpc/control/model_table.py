@@ -16,7 +16,7 @@ ancillary gain ``K_m``, the terminal law's correction ``v_m = −B_{v,m}^{-1} D_
 its residual ``D'_m = D_m + B_m v_m``, the input tightening of every stage, the
 certificate of the ancillary closed loop (``|V^{-1}(A_m + B_m K_m − Ā)V|``, the
 position-row residual of an acceleration held over the sample, the effective
-acceleration bound, the spectral radius) and, for a
+acceleration bound) and, for a
 physically adaptive controller, the torque regressor columns ``Y_m`` of the adapted bodies
 (so the feedforward with the current estimate is ``u_m = τ_rest,m + Y_m π̂``).
 
@@ -74,6 +74,9 @@ class ModelTable:
         self.block = max(int(block), 4 * (Np + 2))
         self.cap = 4 * self.block
         self.zoh = ZOHDiscretizer(2 * n, n, Ts)
+        self._A_l = np.zeros((2 * n, 2 * n))
+        self._A_l[:n, n:] = np.eye(n)
+        self._B_l = np.zeros((2 * n, n))
         self._alloc()
         self.reset(0.0)
 
@@ -93,7 +96,6 @@ class ModelTable:
         self.u_tight = np.zeros((cap, N + 2, n))
         self.delta_A = np.zeros((cap, nx, nx))
         self.delta_B = np.zeros((cap, nx))
-        self.rho = np.zeros(cap)
         self.a_eff = np.zeros((cap, n))
         self.Minv = np.zeros((cap, n, n))
 
@@ -110,21 +112,24 @@ class ModelTable:
         """Make room so that grid indices ``keep_from .. upto`` fit in the buffer."""
         if upto - self.base <= self.cap:
             return
+        if keep_from >= self.ref_end:  # nothing worth keeping: restart the buffer there
+            self.base = self.ref_end = self.end = keep_from
+            if upto - keep_from <= self.cap:
+                return
         shift = keep_from - self.base
         if upto - keep_from > self.cap:  # window larger than the buffer: grow it
             old = {k: getattr(self, k) for k in ("xr", "acc", "u", "tau_rest", "Y", "A", "B",
                                                  "D", "K", "v_term", "D_res", "u_tight",
-                                                 "delta_A", "delta_B", "rho", "a_eff",
-                                                 "Minv")}
+                                                 "delta_A", "delta_B", "a_eff", "Minv")}
             self.cap = 2 * (upto - keep_from)
             self._alloc()
-            live = self.ref_end - keep_from
+            live = max(self.ref_end - keep_from, 0)
             for k, arr in old.items():
                 getattr(self, k)[:live] = arr[shift : shift + live]
         else:
-            live = self.ref_end - keep_from
+            live = max(self.ref_end - keep_from, 0)
             for k in ("xr", "acc", "u", "tau_rest", "Y", "A", "B", "D", "K", "v_term",
-                      "D_res", "u_tight", "delta_A", "delta_B", "rho", "a_eff", "Minv"):
+                      "D_res", "u_tight", "delta_A", "delta_B", "a_eff", "Minv"):
                 arr = getattr(self, k)
                 arr[:live] = arr[shift : shift + live]
         self.base = keep_from
@@ -182,11 +187,9 @@ class ModelTable:
         else:
             self.tau_rest[r] = u
         ddq_dq, ddq_dv, Minv = pin.computeABADerivatives(model, data, q, v, u)
-        A_l = np.zeros((2 * n, 2 * n))
-        A_l[:n, n:] = np.eye(n)
+        A_l, B_l = self._A_l, self._B_l
         A_l[n:, :n] = ddq_dq
         A_l[n:, n:] = ddq_dv
-        B_l = np.zeros((2 * n, n))
         B_l[n:] = Minv
         c = np.concatenate([v, a]) - A_l @ x_r - B_l @ u
         A, B, d = self.zoh(A_l, B_l, c)
@@ -201,7 +204,7 @@ class ModelTable:
         self.v_term[r] = v_term
         self.D_res[r] = D + B @ v_term
         AK = A + B @ K
-        self.rho[r] = float(np.max(np.abs(np.linalg.eigvals(AK))))
+        # |V^-1 (A_K - Ā) V| bounds the spectral radius too: ρ(A_K) ≤ ρ(|Λ| + that)
         self.delta_A[r] = np.abs(g.V_inv @ (AK - g.A_bar) @ g.V)
         # the acceleration a held over the sample moves the state by Bt_m a = B_m M_m a:
         # velocity rows Ts a' with a' = (Bt_m,v / Ts) a, position rows Ts/2 of that plus

@@ -174,8 +174,8 @@ class MPCSettings:
     v_limit_share: float = 1.0
     q_limit_margin: float = 0.0
     reference_projection: bool = True
-    projection_blend: float = 0.1
-    terminal_position: float = 0.05
+    projection_blend: float = 0.05
+    terminal_position: float = 0.01
     soft_constraints: bool = True
     refresh_tol: float = 0.02
     qp: QPSettings | None = None
@@ -300,13 +300,54 @@ class RobustAdaptiveMPC(Controller):
         return default_w_bound(self.tau_max, self.robot.mass_matrix(self.robot.q_home))
 
     def reset(self, t0: float = 0.0) -> None:
-        """Reset the estimator, the model, the warm start, and recompute and certify the
-        tube, the terminal set and the reference projection from ``t0``."""
+        """Reset the estimator, the model and the warm start; certify the tube, the
+        terminal set and the reference projection from ``t0`` (once per ``t0``: they do not
+        depend on anything a run changes)."""
         super().reset(t0)
-        s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
+        n, nx, Np = self.nv, self.nx, self.Np
         self.t0 = float(t0)
         for j in range(1, self.model.njoints):
             self.model.inertias[j] = self.robot.model.inertias[j]
+        if getattr(self, "_certified_t0", None) != self.t0:
+            self._build(self.t0)  # the certificate depends on t0 only: computed once
+        self.table.tube = self.tube
+        self.table.reset(t0)
+        self._make_estimator()
+        self.qp.reset()
+        self._k_prev = None
+        self._x_prev = None
+        self._tau_prev = None
+        self._x_pred = None
+        self._x_pred_nom = None
+        self._phi = np.zeros(nx + n)
+        self.last_dU = np.zeros(Np * n)
+        self._plan_E = np.zeros((Np, nx))
+        self._plan_end = np.zeros(nx)
+        self._plan_age = Np
+        self._warm = np.zeros(Np * n)
+        self._terminal_next = False
+        self.timings = np.zeros(len(self.PHASES))
+        self.fallbacks = 0
+        self.relaxations = 0
+        self.soft_solves = 0
+        self.w_exits = 0
+        self.certificate_violations = 0
+        self._certified_upto = self.table.end
+        self._pi_tab = self.inertial.pi.copy() if self.inertial is not None else None
+        if self._adapt_ids:
+            scale = self.inertial.block.mass_scale
+            ell = np.array([self._body_length(j) for j in self._adapt_ids])
+            self._pi_scale = np.concatenate([
+                scale * np.array([1.0] + [e] * 3 + [e**2] * 6) for e in ell])
+        self.last_accel_residual = np.zeros(n)
+        # the bias refers to the middle of the last sample; stage j acts over
+        # [t_k + j Ts, t_k + (j+1) Ts]: its middle is (j + 1) Ts later
+        self._bias_dt = self.Ts * (np.arange(Np) + 1.0)
+
+    def _build(self, t0: float) -> None:
+        """Certify the tube, the terminal set and the reference projection along the
+        reference from ``t0`` (see :meth:`reset`)."""
+        s, n, Np = self.cfg, self.nv, self.Np
         g = self.gain
         # 1. W (a torque box is mapped to accelerations over the raw reference)
         M_check = max(round(s.certify_horizon / self.Ts), Np + 1)
@@ -353,40 +394,7 @@ class RobustAdaptiveMPC(Controller):
             if not s.reference_projection or np.all(self.hx[-1, :n] <= self._proj_margin):
                 break
             a_guess = 1.5 * self.a_eff_cert  # the projection assumed too small a tube
-        self.table.tube = self.tube
-        self.table.reset(t0)
-        # 4. estimator
-        self._make_estimator()
-        self.qp.reset()
-        self._k_prev = None
-        self._x_prev = None
-        self._tau_prev = None
-        self._x_pred = None
-        self._x_pred_nom = None
-        self._phi = np.zeros(nx + n)
-        self.last_dU = np.zeros(Np * n)
-        self._plan_E = np.zeros((Np, nx))
-        self._plan_end = np.zeros(nx)
-        self._plan_age = Np
-        self._warm = np.zeros(Np * n)
-        self._terminal_next = False
-        self.timings = np.zeros(len(self.PHASES))
-        self.fallbacks = 0
-        self.relaxations = 0
-        self.soft_solves = 0
-        self.w_exits = 0
-        self.certificate_violations = 0
-        self._certified_upto = self.table.end
-        self._pi_tab = self.inertial.pi.copy() if self.inertial is not None else None
-        if self._adapt_ids:
-            scale = self.inertial.block.mass_scale
-            ell = np.array([self._body_length(j) for j in self._adapt_ids])
-            self._pi_scale = np.concatenate([
-                scale * np.array([1.0] + [e] * 3 + [e**2] * 6) for e in ell])
-        self.last_accel_residual = np.zeros(n)
-        # the bias refers to the middle of the last sample; stage j acts over
-        # [t_k + j Ts, t_k + (j+1) Ts]: its middle is (j + 1) Ts later
-        self._bias_dt = self.Ts * (np.arange(Np) + 1.0)
+        self._certified_t0 = t0
 
     def _certify(self, M_check: int, stride: int) -> None:
         """Check the ancillary loop, the tube, the reference's admissibility and the
@@ -395,6 +403,7 @@ class RobustAdaptiveMPC(Controller):
         s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
         g, tab = self.gain, self.table
         samples = []  # copies: the table slides while it is filled
+        dev = []
         dA = np.zeros((nx, nx))
         dB = np.zeros(nx)
         a_eff = np.zeros(n)
@@ -402,20 +411,29 @@ class RobustAdaptiveMPC(Controller):
         for m in range(0, M_check):
             tab.ensure(m)
             r = m - tab.base
-            rho = tab.rho[r]
-            if rho >= 1.0:
-                raise InfeasibleSettings(
-                    f"the ancillary closed loop is not Schur at t = {self.t0 + m * self.Ts:.3f} s "
-                    f"(spectral radius {rho:.4f}); lower kf_bandwidth or Ts")
+            dev.append(tab.delta_A[r].copy())
             np.maximum(dA, tab.delta_A[r], out=dA)
             np.maximum(dB, tab.delta_B[r], out=dB)
             a_eff = np.maximum(a_eff, tab.a_eff[r])
             dres = np.maximum(dres, np.abs(g.V_inv @ tab.D_res[r]))
             if m % stride == 0:
                 samples.append({"t": self.t0 + m * self.Ts, "xr": tab.xr[r].copy(),
+                                "xr_next": tab.xr[r + 1].copy(),
                                 "K": tab.K[r].copy(), "u": tab.u[r].copy(),
                                 "v_term": tab.v_term[r].copy(),
+                                "D_res": tab.D_res[r].copy(),
                                 "AK": tab.A[r] + tab.B[r] @ tab.K[r]})
+        # the ancillary loop must contract at every point: ρ(A_K,m) ≤ ρ(|Λ| + Δ_m) < 1
+        lam_diag = np.diag(np.abs(g.poles))
+        if float(np.max(np.abs(np.linalg.eigvals(lam_diag + dA)))) >= 1.0:
+            for m, d_m in enumerate(dev):
+                rho = float(np.max(np.abs(np.linalg.eigvals(lam_diag + d_m))))
+                if rho >= 1.0:
+                    raise InfeasibleSettings(
+                        f"the ancillary closed loop is not certified Schur at t = "
+                        f"{self.t0 + m * self.Ts:.3f} s (ρ(|Λ| + |V⁻¹(A_K − Ā)V|) = "
+                        f"{rho:.4f}); lower kf_bandwidth or Ts")
+        del dev
         # certified bounds, with a margin for the points not checked
         self.a_eff_cert = 1.1 * a_eff
         tube = (TubeTerms(g, self.a_eff_cert)
@@ -490,8 +508,18 @@ class RobustAdaptiveMPC(Controller):
                             @ g.B_tilde) @ self.a_eff_cert) + self.eps
             else:
                 c = self.eps.copy()
-            self.terminal = terminal_set(g, c, dres * 1.25, self.delta_A_cert, state_margin,
-                                         np.array(KV), np.array(U_margin), s.terminal_share)
+            try:
+                self.terminal = terminal_set(g, c, dres * 1.25, self.delta_A_cert,
+                                             state_margin, np.array(KV), np.array(U_margin),
+                                             s.terminal_share)
+                self._shrink_for_nonlinearity(samples, c)
+            except InfeasibleSettings as exc:
+                if s.tube:
+                    raise
+                # a baseline without the tube keeps no margin from the limits: it runs
+                # without a terminal set where the reference leaves it none
+                logger.warning("%s: no terminal set (%s)", self.name, exc)
+                self.terminal = None
         else:
             self.terminal = None
         # terminal weight
@@ -505,6 +533,45 @@ class RobustAdaptiveMPC(Controller):
             self.H, _ = lqr(tab.A[r0], tab.B[r0], self.Q, self.R)
             self.terminal_gamma = float("nan")
         self.qp.set_terminal_weight(self.H)
+
+    def _shrink_for_nonlinearity(self, samples: list[dict], c: np.ndarray) -> None:
+        """Shrink the terminal box until it is invariant for the nonlinear arm too: from
+        vertices of ``X_f`` around a few checked reference points, one sample of the
+        model's own dynamics under the terminal law must land in ``X_f`` with room for the
+        propagated disturbance ``(|Λ| + Δ⁺) c``. The linear condition is exact for the
+        linearisation; what the arm adds is second order in ``e`` (Coriolis, gravity
+        curvature), so shrinking always ends."""
+        from ..model.integrate import rk4_sample
+
+        term, g = self.terminal, self.gain
+        data = self.model.createData()
+        room = (np.diag(np.abs(g.poles)) + self.delta_A_cert) @ c
+        nx = self.nx
+        signs = np.vstack([np.eye(nx), -np.eye(nx),
+                           np.random.default_rng(0).choice([-1.0, 1.0], (16, nx))])
+        points = samples[:: max(1, len(samples) // 6)]
+        for _ in range(30):
+            ok = True
+            for smp in points:
+                for sg in signs:
+                    e = g.V @ (sg * term.beta)
+                    x1 = rk4_sample(self.model, data, smp["xr"] + e,
+                                    smp["u"] + smp["v_term"] + smp["K"] @ e, self.Ts)
+                    if np.any(np.abs(g.V_inv @ (x1 - smp["xr_next"])) + room > term.beta):
+                        ok = False
+                        break
+                if not ok:
+                    break
+            if ok:
+                return
+            term.beta = 0.7 * term.beta
+            term.extent = np.abs(g.V) @ term.beta
+            if np.any(term.beta < term.beta_min):
+                raise InfeasibleSettings(
+                    "the terminal set cannot be both invariant for the nonlinear arm and "
+                    "large enough for the certified disturbance; reduce w_bound or raise "
+                    "kf_bandwidth")
+        raise InfeasibleSettings("the terminal set did not converge to a nonlinear-invariant size")
 
     def _make_estimator(self) -> None:
         s, n = self.cfg, self.nv
@@ -744,8 +811,7 @@ class RobustAdaptiveMPC(Controller):
         if tab.end <= self._certified_upto:
             return
         rows = slice(self._certified_upto - tab.base, tab.end - tab.base)
-        bad = ((tab.rho[rows] >= 1.0)
-               | np.any(tab.delta_A[rows] > self.delta_A_cert, axis=(1, 2))
+        bad = (np.any(tab.delta_A[rows] > self.delta_A_cert, axis=(1, 2))
                | np.any(tab.delta_B[rows] > self.delta_B_cert, axis=1)
                | np.any(tab.a_eff[rows] > self.a_eff_cert, axis=1))
         self.certificate_violations += int(np.sum(bad))

@@ -335,14 +335,15 @@ def _limit_override(value, size: int, name: str) -> np.ndarray:
 
 
 def _default_home(model: pin.Model, home) -> np.ndarray:
+    """The given home (or zeros), moved to at least 10 % of each finite range from the
+    limits: a home on a limit (zeros for a gripper or a pitch joint that ends at 0) leaves
+    a reference centred on it no room to move."""
     lo = np.array(model.lowerPositionLimit, dtype=float)
     hi = np.array(model.upperPositionLimit, dtype=float)
-    if home is not None:
-        return np.array(home, dtype=float)
-    q = np.zeros(model.nq)
-    outside = (q < lo) | (q > hi)
-    q[outside] = 0.5 * (lo[outside] + hi[outside])
-    return q
+    q = np.zeros(model.nq) if home is None else np.array(home, dtype=float)
+    finite = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+    pad = np.where(finite, 0.1 * (hi - lo), 0.0)
+    return np.where(finite, np.clip(q, lo + pad, hi - pad), q)
 
 
 def _load_urdf(path: Path, name: str, gravity: float | None, *, home=None,
