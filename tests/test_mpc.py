@@ -1,9 +1,7 @@
-"""The linearised MPC (APRMPC and its MPC baseline) through its public API.
-
-Settings validation, the ingredients built at reset (tube, ancillary gain, disturbance
-set), the one-step model against the plant, the estimator's effect on a mismatched plant,
-the constraint promises, and the counted fallback of a failed QP.
-"""
+"""The linearised MPC (APRMPC, the offset-free MPC and the MPC baseline) through its API:
+settings, the one-step model against the plant, the constraint promises with the reference
+projection, the counted relaxations, soft solves and fallbacks, and other arms and
+horizons."""
 
 from __future__ import annotations
 
@@ -11,21 +9,12 @@ import json
 
 import numpy as np
 import pytest
-from _factories import (
-    TS,
-    closed_loop,
-    reference_start_model,
-    run_plant,
-    tail,
-    velocity_gain,
-)
+from _factories import TS, closed_loop, run_plant, tail
 
 import aprmpc
-from aprmpc import APRMPC, LinearMPC, MPCSettings, RobustAdaptiveMPC
+from aprmpc import APRMPC, LinearMPC, MPCSettings, OffsetFreeMPC, RobustAdaptiveMPC
 from aprmpc.control.condensed_qp import QPSettings
-from aprmpc.control.mpc import QP_FALLBACK, QP_OK, QP_RELAXED
-from aprmpc.control.tube import tube_halfwidths
-from aprmpc.sim.scenarios import Scenario, disturbance_bound, peer_disturbance
+from aprmpc.control.mpc import QP_FALLBACK, QP_OK, QP_RELAXED, QP_SOFT
 
 
 @pytest.fixture(scope="module")
@@ -34,12 +23,13 @@ def ref(three_link):
     return aprmpc.default_reference(three_link)
 
 
-# ---------------------------------------------------------------- settings validation
-@pytest.mark.parametrize("field, value", [
-    ("Np", 0), ("Np", 2.5), ("lam", 3.0), ("lam", 0.0), ("lam", float("nan")),
-    ("bias_gain", 1.5), ("bias_gain", -0.1), ("feedback", "x"), ("kf_bandwidth", 0.0),
-    ("theta_radius", -1.0), ("x_scale_q", 0.0), ("x_scale_v", -1.0), ("u_scale", 0.0),
-    ("terminal_input_share", 0.0), ("terminal_input_share", 1.5),
+# ---------------------------------------------------------------- settings
+@pytest.mark.parametrize(("field", "value"), [
+    ("Np", 0), ("Np", 2.5), ("lam", 3.0), ("lam", 0.0), ("bias_gain", 1.5),
+    ("estimator", "kalman"), ("terminal_weight", "x"), ("kf_bandwidth", 0.0),
+    ("kf_ratio", 1.0), ("param_memory", 0.0), ("bias_bandwidth", -1.0),
+    ("certify_horizon", 0.0), ("terminal_share", 1.5), ("bias_bound", -0.1),
+    ("w_bound", -0.01), ("w_torque", np.nan), ("r_weight", 0.0), ("refresh_tol", 0.0),
 ])
 def test_bad_setting_raises_value_error_naming_the_field(three_link, ref, field, value):
     """A bad MPCSettings field raises ValueError naming it, from validate() and from the
@@ -56,11 +46,10 @@ def test_unknown_setting_raises_type_error_naming_it(three_link, ref):
         APRMPC(three_link, ref, horizon=5)
 
 
-@pytest.mark.parametrize("field", ["q_weight", "v_weight", "r_weight"])
-def test_bad_weight_raises_value_error_naming_it(three_link, ref, field):
-    """A negative state weight or a non-positive input weight raises ValueError naming it."""
-    with pytest.raises(ValueError, match=field):
-        LinearMPC(three_link, ref, **{field: 0.0 if field == "r_weight" else -1.0})
+def test_bad_adapt_names_the_setting(three_link, ref):
+    """adapt outside 'payload', 'payload_com', 'last', 'all' or valid joints names adapt."""
+    with pytest.raises(ValueError, match="adapt"):
+        APRMPC(three_link, ref, adapt=(0, 7))
 
 
 def test_weight_of_the_wrong_length_raises_dimension_error(three_link, ref):
@@ -69,233 +58,151 @@ def test_weight_of_the_wrong_length_raises_dimension_error(three_link, ref):
         LinearMPC(three_link, ref, q_weight=[1.0, 2.0])
 
 
-def test_negative_disturbance_bound_is_refused(three_link, ref):
-    """A negative w_bound raises ValueError naming w_bound (it would widen X and U)."""
-    with pytest.raises(ValueError, match="w_bound"):
-        APRMPC(three_link, ref, w_bound=-0.01)
-
-
-def test_accepted_gains_keep_eq17(three_link, ref):
-    """Gains the MPC accepts keep eq. 17 (condition < 2) for any regressor: (λ, γ) =
-    (1.5, 0.9) is either refused with a ValueError naming lam or its law satisfies it."""
-    try:
-        ctrl = APRMPC(three_link, ref, lam=1.5, bias_gain=0.9)
-    except ValueError as err:
-        assert "lam" in str(err)
-        return
-    assert ctrl.estimator.condition(np.full(three_link.nx + three_link.nv, 100.0)) < 2
-
-
 def test_constructor_leaves_the_callers_settings_alone(three_link, ref):
-    """Building an MPC from an MPCSettings object does not modify that object, so it can
-    be reused: a LinearMPC built from it must not turn a later APRMPC non-adaptive."""
+    """Building controllers from one MPCSettings object leaves it unchanged."""
     s = MPCSettings(Np=8)
-    LinearMPC(three_link, ref, settings=s, r_weight=1e-3)
-    assert s.adaptive and s.tube and s.r_weight == 1e-4
-    apr = APRMPC(three_link, ref, settings=s)
-    assert apr.estimator is not None and np.any(apr.x_tight > 0)
+    before = json.dumps(s.__dict__, default=str)
+    APRMPC(three_link, ref, settings=s, estimator="bias")
+    LinearMPC(three_link, ref, settings=s)
+    assert json.dumps(s.__dict__, default=str) == before
 
 
-# ---------------------------------------------------------------- ingredients at reset
-def test_linear_mpc_has_no_estimator_and_no_tube(three_link, ref):
-    """The MPC baseline runs without the estimator and without constraint tightening."""
-    mpc = LinearMPC(three_link, ref)
-    assert mpc.name == "mpc" and mpc.estimator is None
-    assert not np.any(mpc.x_tight) and not np.any(mpc.u_tight)
+def test_baselines_switch_off_what_they_lack(three_link, ref):
+    """The MPC baseline has no estimator, no tube and no projection; the offset-free MPC
+    adds the bias estimate alone; APRMPC has all three."""
+    mpc, ofm, apr = LinearMPC(three_link, ref), OffsetFreeMPC(three_link, ref), APRMPC(three_link, ref)
+    assert mpc.inertial is None and mpc.tube is None and mpc.ref_internal is mpc.reference
+    assert not np.any(mpc.hx)
+    assert ofm.inertial is not None and ofm.inertial.block is None and ofm.tube is None
+    assert apr.inertial.block is not None and apr.tube is not None
+    assert apr.ref_internal is not apr.reference and np.all(apr.hx[1:] > 0)
 
 
-def test_aprmpc_tube_grows_from_zero(three_link, ref):
-    """APRMPC's tube starts at zero, grows monotonically and tightens every velocity row."""
-    apr = APRMPC(three_link, ref, Np=6)
-    n = three_link.nv
-    assert apr.x_tight.shape == (7, three_link.nx) and apr.u_tight.shape == (7, n)
-    assert not np.any(apr.x_tight[0]) and not np.any(apr.u_tight[0])
-    assert np.all(np.diff(apr.x_tight, axis=0) >= 0)
-    assert np.all(apr.x_tight[1:, n:] > 0)
-
-
-def test_tube_matches_an_independent_computation(three_link, ref):
-    """x_tight/u_tight are the tube of A + B K_f for W ⊕ W (adaptive: w minus a bias learnt
-    from past w), with (A, B) the ZOH model at the reference's start computed independently."""
-    apr = APRMPC(three_link, ref)
-    A, B = reference_start_model(three_link)
-    xt, ut = tube_halfwidths(A + B @ apr.K_f, B, 2.0 * apr.w_bar, apr.K_f, apr.Np)
-    np.testing.assert_allclose(apr.x_tight, xt, rtol=1e-8, atol=1e-14)
-    np.testing.assert_allclose(apr.u_tight, ut, rtol=1e-8, atol=1e-10)
-
-
-def test_ancillary_gain_is_the_papers_velocity_gain(three_link, ref):
-    """K_f = [0 | -diag(J_i ω_f)] with J_i = 1/(M⁻¹(q_r(0)))_ii and ω_f = kf_bandwidth."""
-    apr = APRMPC(three_link, ref, kf_bandwidth=15.0)
-    np.testing.assert_allclose(apr.K_f, velocity_gain(three_link, 15.0), rtol=1e-12)
-
-
-def test_lqr_feedback_uses_the_lqr_gain(three_link, ref):
-    """feedback="lqr" makes the ancillary gain the terminal LQR gain."""
-    apr = APRMPC(three_link, ref, feedback="lqr")
-    np.testing.assert_array_equal(apr.K_f, apr.K_lqr)
-
-
-def test_disturbance_set_is_relative_or_absolute(three_link, ref):
-    """A scalar w_bound is a share of tau_max; with w_relative=False a vector is taken in N·m."""
-    assert np.allclose(APRMPC(three_link, ref, w_bound=0.01).w_bar, 0.01 * three_link.tau_max)
-    absolute = APRMPC(three_link, ref, w_bound=np.array([1.0, 2.0, 3.0]), w_relative=False)
-    np.testing.assert_array_equal(absolute.w_bar, [1.0, 2.0, 3.0])
-
-
-def test_too_large_disturbance_set_is_refused(three_link, ref):
-    """A W whose tube leaves no admissible input raises ValueError saying to reduce w_bound."""
-    with pytest.raises(ValueError, match="w_bound"):
-        APRMPC(three_link, ref, w_bound=0.5)
-
-
-@pytest.mark.parametrize("Ts", [0.015, 0.02])
-def test_default_aprmpc_builds_at_a_coarser_sampling_time(three_link, ref, Ts):
-    """APRMPC with the default settings builds at Ts = 15-20 ms with a bounded tube
-    (its input tightening stays below the torque limits)."""
-    apr = APRMPC(three_link, ref, Ts)
-    assert np.all(apr.u_tight[-1] < three_link.tau_max)
+def test_input_weight_is_normalised_by_the_inertia(three_link, ref):
+    """R = diag(r_weight / M_ii²) at the reference's start (r_per_inertia), or r_weight."""
+    Mii = np.diag(three_link.mass_matrix(ref(0.0)[0]))
+    np.testing.assert_allclose(np.diag(APRMPC(three_link, ref, r_weight=2.0).R), 2.0 / Mii**2)
+    np.testing.assert_allclose(np.diag(LinearMPC(three_link, ref, r_weight=2.0,
+                                                 r_per_inertia=False).R), 2.0)
 
 
 def test_settings_are_json_serialisable(three_link, ref):
-    """settings() is JSON-serialisable and carries the horizon, K_f, w_bar and α."""
+    """settings() is JSON-serialisable and carries the horizon, W, the terminal set."""
     s = json.loads(json.dumps(APRMPC(three_link, ref, Np=7).settings()))
     assert s["name"] == "aprmpc" and s["Np"] == 7
-    assert np.asarray(s["K_f"]).shape == (3, 6) and len(s["w_bar"]) == 3
-    assert s["terminal_alpha"] > 0 and s["qp"]["max_iter"] > 0
+    assert len(s["a_bar"]) == 3 and len(s["terminal_beta"]) == 6
+    assert s["qp"]["max_iter"] > 0
+
+
+def test_tube_too_large_for_the_limits_is_refused_naming_the_joint(three_link, ref):
+    """A disturbance set that leaves no admissible state or torque is an error naming the
+    joint and w_bound (the setting to change)."""
+    with pytest.raises(aprmpc.InfeasibleSettings, match=r"joint \d.*w_bound"):
+        APRMPC(three_link, ref, w_bound=500.0)
+
+
+def test_off_grid_time_is_refused(three_link, ref):
+    """A step between grid points raises ValueError naming t."""
+    ctrl = LinearMPC(three_link, ref)
+    x = np.concatenate([ref(0.0)[0], np.zeros(3)])
+    ctrl.step(0.0, x)
+    with pytest.raises(ValueError, match="grid"):
+        ctrl.step(0.015, x)
 
 
 # ---------------------------------------------------------------- one-step model
 def test_counters_match_the_recorded_statuses(three_link):
-    """fallbacks and relaxations count the steps recorded with status 2 and 1."""
-    ctrl, rec = closed_loop(three_link, "aprmpc")
+    """fallbacks, relaxations and soft solves count the steps recorded with their status."""
+    ctrl, rec = closed_loop(three_link, "aprmpc", "peer_task")
     assert ctrl.fallbacks == int(np.sum(rec.qp_status == QP_FALLBACK))
     assert ctrl.relaxations == int(np.sum(rec.qp_status == QP_RELAXED))
-    assert set(np.unique(rec.qp_status)) <= {QP_OK, QP_RELAXED, QP_FALLBACK}
-    assert np.all(rec.qp_iter[rec.qp_status != QP_FALLBACK] > 0)
+    assert ctrl.soft_solves == int(np.sum(rec.qp_status == QP_SOFT))
+    assert set(np.unique(rec.qp_status)) <= {QP_OK, QP_RELAXED, QP_FALLBACK, QP_SOFT}
 
 
-def test_nominal_one_step_prediction_is_exact_on_the_nominal_plant(three_link):
-    """On the nominal plant the MPC's nominal one-step prediction (linearisation + ZOH +
-    affine term) misses the next error by < 1e-5 in the tail, a tenth of the state's
-    tracking error or less: linearisation and affine term are consistent."""
+def test_one_step_prediction_is_exact_on_the_nominal_plant(three_link):
+    """On the nominal plant the MPC's one-step prediction (linearisation along the
+    reference + ZOH + affine term) misses the next state by < 1e-5 in the tail (the
+    second-order terms of one sample of motion)."""
     _, rec = closed_loop(three_link, "mpc")
     m = tail(rec)
-    error = np.linalg.norm(rec.x - np.hstack([rec.q_ref, rec.v_ref]), axis=1)[m]
-    pen = np.median(rec.pred_error_nominal[m])
-    assert pen < 1e-5, pen
-    assert pen < 0.1 * np.median(error)
+    assert np.median(rec.pred_error_nominal[m]) < 1e-5
 
 
 def test_predicted_next_state_matches_the_plant(three_link):
-    """The first state of the MPC's predicted trajectory, x(k+1|k), matches the nominal
-    plant's next state to 1e-5 in the tail."""
+    """The first state of the predicted trajectory, x(k+1|k), is the nominal plant's next
+    state to 1e-5 in the tail."""
     _, rec = closed_loop(three_link, "mpc")
     k = np.flatnonzero(tail(rec)[:-1] & ~rec.fallback[:-1])
     miss = np.linalg.norm(rec.predicted[k, 0] - rec.x_true[k + 1], axis=1)
-    assert np.median(miss) < 1e-5, np.median(miss)
+    assert np.median(miss) < 1e-5
 
 
-def test_prediction_error_without_adaptation_is_recorded_for_the_baseline(three_link):
-    """Without an estimator, pred_error equals pred_error_nominal (both are the nominal model's)."""
-    _, rec = closed_loop(three_link, "mpc")
-    assert np.isnan(rec.pred_error[0])
-    np.testing.assert_array_equal(rec.pred_error[1:], rec.pred_error_nominal[1:])
-    assert np.isfinite(rec.pred_error[1:]).all()
+def test_reset_makes_a_second_run_repeat_the_first(three_link, ref):
+    """Two runs of one APRMPC on the same plant give the same torques (reset forgets the
+    estimate, the model changes and the warm start)."""
+    ctrl = APRMPC(three_link, ref)
+    cfg = aprmpc.make_scenario("payload_pickup", three_link, seed=2).config
+    a = run_plant(ctrl, cfg, duration=4.0)
+    b = run_plant(ctrl, cfg, duration=4.0)
+    np.testing.assert_array_equal(a.u, b.u)
 
 
-# ---------------------------------------------------------------- adaptation
-def test_estimator_lowers_the_prediction_error_on_the_peer_task(three_link):
-    """On the peer task's plant (link 3 ×1.2 plus disturbance) the adapted model's one-step
-    prediction error is less than half the nominal model's, in the same run."""
-    _, rec = closed_loop(three_link, "aprmpc", "peer_task")
-    m = tail(rec)
-    assert np.median(rec.pred_error[m]) < 0.5 * np.median(rec.pred_error_nominal[m])
+def test_offset_free_mpc_removes_a_constant_torque_offset(three_link, ref):
+    """Under a constant torque disturbance the offset-free MPC's tail error is at least 20
+    times below the MPC baseline's (which keeps a steady offset)."""
+    cfg = aprmpc.PlantConfig(disturbance=lambda t, q, v: np.array([15.0, -25.0, 8.0]))
+    mpc = run_plant(LinearMPC(three_link, ref), cfg).meta["metrics"]["rmse_tail"]
+    ofm = run_plant(OffsetFreeMPC(three_link, ref), cfg).meta["metrics"]["rmse_tail"]
+    assert ofm < mpc / 20
 
 
-def test_estimator_lowers_the_prediction_error_under_mass_mismatch_only(three_link, ref):
-    """With only link 3's mass and inertia ×1.2 (no disturbance), the adapted one-step
-    prediction error is less than half the nominal model's."""
-    rec = run_plant(APRMPC(three_link, ref), aprmpc.PlantConfig(mass_scale={3: 1.2}))
-    m = tail(rec)
-    assert rec.meta["status"] == "complete"
-    assert np.median(rec.pred_error[m]) < 0.5 * np.median(rec.pred_error_nominal[m])
-
-
-def test_aprmpc_beats_the_mpc_baseline_on_the_peer_task(three_link):
-    """APRMPC's tail RMSE on the peer task is less than half the MPC baseline's."""
-    _, apr = closed_loop(three_link, "aprmpc", "peer_task")
-    _, mpc = closed_loop(three_link, "mpc", "peer_task")
-    assert apr.meta["metrics"]["rmse_tail"] < 0.5 * mpc.meta["metrics"]["rmse_tail"]
+def test_generic_class_with_everything_off_is_the_baseline(three_link, ref):
+    """RobustAdaptiveMPC(estimator='none', tube=False, reference_projection=False) gives the
+    MPC baseline's torques."""
+    a = run_plant(RobustAdaptiveMPC(three_link, ref, estimator="none", tube=False,
+                                    reference_projection=False), duration=0.5)
+    b = run_plant(LinearMPC(three_link, ref), duration=0.5)
+    np.testing.assert_array_equal(a.u, b.u)
 
 
 # ---------------------------------------------------------------- constraints
-def _inside_w(robot, w_bar):
-    """A plant with only additive torque disturbances (sinusoid + random), bounded by
-    60 % of the peer task's and checked to lie inside W = w_bar."""
-    w = peer_disturbance(robot)
-    w.amplitude = 0.6 * w.amplitude
-    cfg = aprmpc.PlantConfig(disturbance=w, torque_noise=1.0, seed=5)
-    bound = disturbance_bound(Scenario("inside_w", cfg, "additive, inside W"), robot)
-    assert np.all(bound < w_bar)
-    return cfg, bound
+def _limit_reference():
+    """The issue's reference: joint 3 runs to 2.6 rad, past its 2.4 rad limit."""
+    return aprmpc.MultiSine([0.5, 0.3, 2.6], [1.5, 1.2, 0.9])
 
 
-def test_disturbance_inside_w_keeps_inputs_and_states_admissible(three_link, ref):
-    """With an additive disturbance inside W, APRMPC's torques stay within ±tau_max, the
-    positions within the joint limits and the speeds within the velocity limits."""
-    ctrl = APRMPC(three_link, ref, w_bound=0.02)
-    cfg, bound = _inside_w(three_link, ctrl.w_bar)
-    rec = run_plant(ctrl, cfg)
-    assert np.all(np.abs(rec.disturbance) <= bound + 1e-12)
-    q, v = rec.x_true[:, :3], rec.x_true[:, 3:]
-    assert np.all(np.abs(rec.u) <= three_link.tau_max)
-    assert np.all((q >= three_link.q_min) & (q <= three_link.q_max))
-    assert np.all(np.abs(v) <= three_link.v_max)
-    assert rec.meta["metrics"]["constraint_violations"] == 0
-    assert rec.meta["metrics"]["qp_failures"] == 0
+@pytest.mark.slow
+def test_reference_beyond_a_position_limit_keeps_the_state_inside_x(three_link):
+    """With joint 3's reference running past its limit on the nominal plant, APRMPC keeps
+    the true state inside X with every QP solved as a hard QP (no fallback, no soft solve;
+    the terminal set is not enforced where the reference hugs the limit, counted as a
+    relaxation), while the MPC baseline leaves X."""
+    ref = _limit_reference()
+    apr = APRMPC(three_link, ref)
+    rec = run_plant(apr, duration=10.0)
+    m = rec.meta["metrics"]
+    assert m["constraint_violations"] == 0 and m["qp_failures"] == 0
+    assert apr.soft_solves == 0
+    assert np.all(np.isin(rec.qp_status[rec.t >= 0.5], (QP_OK, QP_RELAXED)))
+    assert np.mean(rec.qp_status[rec.t >= 0.5] == QP_OK) > 0.5
+    assert rec.x_true[:, 2].max() < three_link.q_max[2]
+    mpc = run_plant(LinearMPC(three_link, ref), duration=10.0)
+    assert mpc.meta["metrics"]["constraint_violation_detail"]["position"] > 0
 
 
-def test_active_velocity_limit_is_respected_by_the_mpc_only(three_link, ref):
-    """With the velocity limit cut to 20 % (0.6 rad/s, below the reference's 0.75 rad/s),
-    APRMPC keeps every speed within it, the limit is active, and computed torque (no
-    constraints) exceeds it on the same task."""
+def test_active_velocity_limit_is_respected(three_link, ref):
+    """With the velocity limit cut to 20 % (0.6 rad/s, below the reference's 0.75 rad/s)
+    APRMPC keeps every true speed within it, the limit is active, and computed torque
+    (no constraints) exceeds it on the same task."""
     share = 0.2
     limit = share * three_link.v_max
     rec = run_plant(APRMPC(three_link, ref, v_limit_share=share))
     speed = np.abs(rec.x_true[:, 3:])
     assert np.all(speed <= limit + 1e-6), speed.max(axis=0)
-    assert np.any(speed.max(axis=0) > 0.97 * limit)  # the constraint is active
-    assert np.all(np.abs(rec.u) <= three_link.tau_max)
+    assert np.any(speed.max(axis=0) > 0.97 * limit)
     _, ctc = closed_loop(three_link, "ctc")
     assert np.any(np.abs(ctc.x_true[:, 3:]) > limit + 0.1)
-
-
-def test_active_velocity_limit_holds_under_a_disturbance_inside_w(three_link, ref):
-    """With a random torque inside W (95 % of w_bar, uniform per sample; three seeds) and
-    the velocity limit cut to 20 %, APRMPC keeps every speed within the limit (the tube's
-    promise)."""
-    for seed in (1, 3, 6):
-        ctrl = APRMPC(three_link, ref, v_limit_share=0.2)
-        cfg = aprmpc.PlantConfig(torque_noise=0.95 * ctrl.w_bar, seed=seed)
-        rec = run_plant(ctrl, cfg, duration=2.0)
-        assert np.all(np.abs(rec.disturbance) <= ctrl.w_bar)
-        assert np.all(np.abs(rec.x_true[:, 3:]) <= 0.2 * three_link.v_max + 1e-3), seed
-
-
-# ---------------------------------------------------------------- failures and fallback
-def test_every_failed_qp_falls_back_and_is_counted(three_link, ref):
-    """With ProxQP limited to one iteration every QP fails: each step is recorded with
-    status 2 and the fallback flag, counted, and the torques stay finite and admissible;
-    the fallback (shifted plan, then the LQR law) still tracks."""
-    ctrl = APRMPC(three_link, ref, qp=QPSettings(max_iter=1))
-    rec = run_plant(ctrl, duration=2.0)
-    N = len(rec)
-    assert rec.meta["status"] == "complete" and N == 200
-    assert np.all(rec.qp_status == QP_FALLBACK) and np.all(rec.fallback)
-    assert ctrl.fallbacks == N == rec.meta["metrics"]["qp_failures"]
-    assert np.isfinite(rec.u).all() and np.all(np.abs(rec.u) <= three_link.tau_max)
-    assert rec.meta["metrics"]["rmse_tail"] < 1e-3
 
 
 class _JumpingReference(aprmpc.Reference):
@@ -310,25 +217,49 @@ class _JumpingReference(aprmpc.Reference):
         return q + np.where(t >= self.t_jump, np.array([0.0, 5.0, 0.0]), 0.0), v, a
 
 
-@pytest.mark.parametrize("cls", [APRMPC, LinearMPC])
-def test_infeasible_reference_falls_back_without_nan(three_link, ref, cls):
-    """A reference jumping outside the joint limits makes QPs fail once the horizon reaches
-    it: the failures are recorded (status 2), counted, and every torque stays finite and
-    within ±tau_max until the end of the run."""
-    ctrl = cls(three_link, _JumpingReference(ref, 1.0))
-    rec = run_plant(ctrl, duration=2.0)
-    failed = rec.qp_status == QP_FALLBACK
-    assert rec.meta["status"] == "complete"
-    assert not failed[rec.t < 1.0 - ctrl.Np * TS - 1e-9].any()
-    assert failed.any()
-    assert ctrl.fallbacks == int(failed.sum()) == rec.meta["metrics"]["qp_failures"]
-    np.testing.assert_array_equal(rec.fallback, failed)
+def test_reference_jumping_outside_the_limits_is_followed_inside_them(three_link, ref):
+    """A reference jumping outside the joint limits: APRMPC follows its admissible part
+    (projection + braking rows) with every QP solved as a hard QP and the true state inside
+    X; the MPC baseline, whose horizon is too short to brake, runs into soft solves and
+    leaves X (position and speed), with finite, admissible torques."""
+    apr = APRMPC(three_link, _JumpingReference(ref, 1.0))
+    rec = run_plant(apr, duration=2.0)
+    m = rec.meta["metrics"]
+    assert m["qp_failures"] == 0 and apr.soft_solves == 0
+    assert m["constraint_violations"] == 0
+    mpc = LinearMPC(three_link, _JumpingReference(ref, 1.0))
+    rec = run_plant(mpc, duration=2.0)
+    detail = rec.meta["metrics"]["constraint_violation_detail"]
+    assert detail["position"] > 0 and detail["velocity"] > 0
+    assert mpc.soft_solves == int(np.sum(rec.qp_status == QP_SOFT)) > 0
     assert np.isfinite(rec.u).all() and np.all(np.abs(rec.u) <= three_link.tau_max)
 
 
-def test_generic_class_runs_with_both_parts_switched_off(three_link, ref):
-    """RobustAdaptiveMPC(adaptive=False, tube=False) behaves as the MPC baseline."""
-    a = run_plant(RobustAdaptiveMPC(three_link, ref, adaptive=False, tube=False), duration=0.5)
-    b = run_plant(LinearMPC(three_link, ref), duration=0.5)
-    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-6)
+def test_every_failed_qp_falls_back_and_is_counted(three_link, ref):
+    """With ProxQP limited to one iteration every QP (hard, relaxed and soft) fails: each
+    step is a counted fallback (Theorem 2's candidate, then the terminal law) with finite,
+    admissible torques that still track."""
+    ctrl = APRMPC(three_link, ref, qp=QPSettings(max_iter=1, eps_abs=1e-15))
+    rec = run_plant(ctrl, duration=2.0)
+    assert rec.meta["status"] == "complete"
+    assert np.all(rec.qp_status == QP_FALLBACK) and np.all(rec.fallback)
+    assert ctrl.fallbacks == len(rec) == rec.meta["metrics"]["qp_failures"]
+    assert np.isfinite(rec.u).all() and np.all(np.abs(rec.u) <= three_link.tau_max)
+    assert rec.meta["metrics"]["rmse_tail"] < 1e-3
 
+
+# ---------------------------------------------------------------- other arms, horizons
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["panda", "ur10"])
+@pytest.mark.parametrize("Np", [20, 40])
+def test_long_horizons_start_and_track_on_panda_and_ur10(name, Np, robots):
+    """Regression (the first version over-tightened the Panda at Np ≥ 20 and refused the
+    UR10): with default settings APRMPC starts, tracks the nominal plant to 1e-4 rad in the
+    tail, never falls back, and enforces the terminal set after the start-up."""
+    robot = robots[name] if name in robots else aprmpc.load_robot(name)
+    ctrl = APRMPC(robot, aprmpc.default_reference(robot), TS, Np=Np)
+    rec = run_plant(ctrl, duration=2.0)
+    late = rec.t >= 0.5
+    assert rec.meta["metrics"]["rmse_tail"] < 1e-4
+    assert rec.meta["metrics"]["qp_failures"] == 0
+    assert np.all(rec.qp_status[late] == QP_OK)

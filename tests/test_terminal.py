@@ -73,8 +73,8 @@ def test_terminal_law_keeps_the_real_arm_in_the_set(controller, robots):
 
 def test_terminal_set_is_admissible_along_the_reference(controller):
     """At 40 reference points every vertex e of X_f keeps the state inside the tightened
-    state set of the last stage and the terminal law's torque, plus the bias bound and the
-    tube's torque tightening, inside the torque limits."""
+    state set of the last stage and the terminal law's torque, plus the bias the set is
+    made for and the tube's torque tightening, inside the torque limits."""
     ctrl = controller
     tab = ctrl.table
     n, Np = ctrl.nv, ctrl.Np
@@ -85,7 +85,7 @@ def test_terminal_set_is_admissible_along_the_reference(controller):
         assert np.all((x >= lo) & (x <= hi))
         K = tab.K[r]
         ut = tab.u_tight[r, Np] + np.abs(K @ ctrl.gain.V) @ ctrl.eps
-        torque = np.abs(tab.u[r] + tab.v_term[r] + verts @ K.T) + ctrl.bias_max + ut
+        torque = np.abs(tab.u[r] + tab.v_term[r] + verts @ K.T) + ctrl.bias_term + ut
         assert np.all(torque <= ctrl.tau_max)
 
 

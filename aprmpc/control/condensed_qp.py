@@ -53,6 +53,10 @@ class QPSettings:
     soft_penalty : float
         Weight of the exact-penalty slack of the soft QP (objective-scaled units per
         unit of ``row_scale``), used only when the hard QP fails.
+    eps_infeasible : float
+        ProxQP's primal/dual infeasibility thresholds. Its default (1e-4) declared
+        feasible MPC QPs infeasible (checked against an LP: HiGHS found a feasible point)
+        when a velocity limit was active, which sent every such step to the fallback.
     """
 
     eps_abs: float = 1e-6
@@ -63,6 +67,7 @@ class QPSettings:
     screening: bool = True
     row_tol: float = 1e-6
     soft_penalty: float = 1e6
+    eps_infeasible: float = 1e-9
 
 
 def _configure(qp, s: QPSettings) -> None:
@@ -70,6 +75,7 @@ def _configure(qp, s: QPSettings) -> None:
     st.eps_abs, st.eps_rel = s.eps_abs, s.eps_rel
     st.max_iter, st.verbose = s.max_iter, s.verbose
     st.max_iter_in = s.max_iter_in
+    st.eps_primal_inf = st.eps_dual_inf = s.eps_infeasible
     st.initial_guess = _PROXQP.InitialGuess.WARM_START
 
 
@@ -85,44 +91,58 @@ class CondensedQP:
     R : ndarray, shape (nu, nu)
         Stage weight on ``δu``.
     settings : QPSettings
+    row_map : ndarray, shape (nr, nx), optional
+        The constrained combinations of each stage's error (default: the error itself,
+        ``nr = nx``); e.g. the braking rows ``v + c q`` stacked under the identity.
     """
 
     def __init__(self, nx: int, nu: int, Np: int, Q: np.ndarray, R: np.ndarray,
-                 settings: QPSettings | None = None) -> None:
+                 settings: QPSettings | None = None, row_map: np.ndarray | None = None) -> None:
         self.nx, self.nu, self.Np = nx, nu, Np
         self.n = n = Np * nu
-        self.n_in = Np * nx
+        self.row_map = np.eye(nx) if row_map is None else np.asarray(row_map, dtype=float)
+        self.nr = nr = self.row_map.shape[0]
+        self._identity_rows = row_map is None
+        self.n_in = Np * nr
         self.settings = s = settings or QPSettings()
         # objective scaling: unit mean diagonal for the input weight keeps ProxQP's
         # absolute tolerance meaningful whatever the user's units
         self._scale = 1.0 / max(float(np.mean(np.diag(R))), 1e-300)
         self.Qstack = np.repeat((Q * self._scale)[None], Np, axis=0)  # last block: H
         self.Rbar = np.kron(np.eye(Np), R * self._scale)
-        self.qp = _PROXQP.dense.QP(n, 0, self.n_in + nx, box_constraints=True)
-        self.qp_reduced = _PROXQP.dense.QP(n, 0, 2 * nx, box_constraints=True)
-        for qp in (self.qp, self.qp_reduced):
-            _configure(qp, s)
-        self._soft = None
+        self._make_solvers()
         self.screening = s.screening
         self.row_tol = s.row_tol
         self.used_full = False
         self.used_soft = False
         self.slack = 0.0
-        self._initialised = [False, False]
         self.x = np.zeros(n)
-        self.G = np.zeros((self.n_in, n))
-        self.E_free = np.zeros(self.n_in)
+        self.G = np.zeros((Np * nx, n))
+        self.E_free = np.zeros(Np * nx)
+        self.C_rows = self.G if self._identity_rows else np.zeros((self.n_in, n))
+        self.E_rows = self.E_free if self._identity_rows else np.zeros(self.n_in)
         self.C_term = np.zeros((nx, n))
         self._C_full = np.zeros((self.n_in + nx, n))
-        self._C_red = np.zeros((2 * nx, n))
+        self._C_red = np.zeros((nr + nx, n))
 
     def set_terminal_weight(self, H: np.ndarray) -> None:
         """Use ``H`` [same units as Q] as the weight of the last predicted error."""
         self.Qstack[-1] = H * self._scale
 
+    def _make_solvers(self) -> None:
+        n, nx = self.n, self.nx
+        self.qp = _PROXQP.dense.QP(n, 0, self.n_in + nx, box_constraints=True)
+        self.qp_reduced = _PROXQP.dense.QP(n, 0, self.nr + nx, box_constraints=True)
+        for qp in (self.qp, self.qp_reduced):
+            _configure(qp, self.settings)
+        self._soft = None
+        self._initialised = [False, False]
+
     def reset(self) -> None:
-        """Drop the last solution."""
+        """Drop the last solution and ProxQP's state (its penalty parameters adapt during
+        a run): a run after ``reset`` repeats the first exactly."""
         self.x = np.zeros(self.n)
+        self._make_solvers()
 
     def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray,
                  V_inv: np.ndarray | None = None) -> None:
@@ -156,11 +176,17 @@ class CondensedQP:
         self.g = QG.T @ E
         if V_inv is not None:
             np.matmul(V_inv, G[-nx:], out=self.C_term)
+        if not self._identity_rows:
+            nr = self.nr
+            np.matmul(self.row_map, G.reshape(Np, nx, Np * nu),
+                      out=self.C_rows.reshape(Np, nr, Np * nu))
+            np.matmul(E.reshape(Np, nx), self.row_map.T, out=self.E_rows.reshape(Np, nr))
 
     def solve(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
               warm_x: np.ndarray, lt: np.ndarray | None = None,
               ut: np.ndarray | None = None) -> tuple[bool, int]:
-        """Solve with state-row bounds ``l, u`` (shape (Np nx,)), terminal-row bounds
+        """Solve with state-row bounds ``l, u`` (shape (Np nr,), on the rows
+        ``C_rows δU``), terminal-row bounds
         ``lt, ut`` (shape (nx,); None: no terminal constraint) and the input box
         ``lb, ub`` (shape (Np nu,)), warm-started at ``warm_x``.
 
@@ -173,18 +199,18 @@ class CondensedQP:
         Returns ``(ok, iterations)``; ``ok`` means solved with a finite solution.
         :attr:`used_full` tells which QP gave the solution.
         """
-        nx = self.nx
+        nx, nr = self.nx, self.nr
         if lt is None:
             lt = np.full(nx, -INF)
             ut = np.full(nx, INF)
         iters = 0
-        G = self.G
+        G = self.C_rows
         if self.screening:
             C = self._C_red
-            C[:nx] = G[-nx:]
-            C[nx:] = self.C_term
-            ok, it = self._run(self.qp_reduced, 0, C, np.concatenate([l[-nx:], lt]),
-                               np.concatenate([u[-nx:], ut]), lb, ub, warm_x)
+            C[:nr] = G[-nr:]
+            C[nr:] = self.C_term
+            ok, it = self._run(self.qp_reduced, 0, C, np.concatenate([l[-nr:], lt]),
+                               np.concatenate([u[-nr:], ut]), lb, ub, warm_x)
             iters += it
             if ok:
                 rows = G @ self.x
@@ -215,8 +241,8 @@ class CondensedQP:
 
     def solve_soft(self, l: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
                    warm_x: np.ndarray, row_scale: np.ndarray) -> tuple[bool, int]:
-        r"""Exact-penalty soft version: ``l − σ s ≤ G δU ≤ u + σ s``, ``s ≥ 0``, cost
-        ``+ ρ s`` with ``σ = row_scale`` (shape (Np nx,)). Feasible whenever the input box
+        r"""Exact-penalty soft version: ``l − σ s ≤ C_rows δU ≤ u + σ s``, ``s ≥ 0``, cost
+        ``+ ρ s`` with ``σ = row_scale`` (shape (Np nr,)). Feasible whenever the input box
         is; when the hard QP is feasible and ``ρ`` exceeds its multipliers' norm, ``s = 0``
         and the solutions agree. Sets :attr:`slack` (``s``, in units of ``σ``)."""
         n, m = self.n, self.n_in
@@ -229,9 +255,9 @@ class CondensedQP:
         H[n, n] = 1e-6
         g = np.concatenate([self.g, [self.settings.soft_penalty]])
         C = np.zeros((2 * m, n + 1))
-        C[:m, :n] = self.G
+        C[:m, :n] = self.C_rows
         C[:m, n] = -row_scale
-        C[m:, :n] = self.G
+        C[m:, :n] = self.C_rows
         C[m:, n] = row_scale
         lo = np.concatenate([np.full(m, -INF), l])
         hi = np.concatenate([u, np.full(m, INF)])

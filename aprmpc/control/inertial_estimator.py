@@ -165,18 +165,39 @@ class BodyBlock:
         return pi[::N_PARAMS].copy()
 
 
-def ramp_filter_gains(Ts: float, bandwidth: float) -> tuple[float, float]:
-    """Steady-state Kalman gains ``(α, β)`` of a ramp (``b, ḃ``) driven by white jerk of
-    intensity ``q = r T_s ω⁴`` and measured with white noise of variance ``r``."""
+def polynomial_filter(Ts: float, bandwidth: float, order: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``(F, L)``: transition matrix and steady-state Kalman gain of a disturbance modelled
+    as a polynomial of degree ``order − 1`` (the bias and its ``order − 1`` derivatives)
+    driven by white noise in its ``order``-th derivative of intensity ``q = r T_s ω^{2·order}``
+    and measured with white noise of variance ``r``, so ``ω`` is the filter's natural
+    frequency. Order 1 is a random walk (exponential smoothing), 2 a ramp (α-β filter),
+    3 a parabola."""
+    import math
+
     import scipy.linalg
 
-    F = np.array([[1.0, Ts], [0.0, 1.0]])
-    q = Ts * bandwidth**4
-    Q = q * np.array([[Ts**3 / 3, Ts**2 / 2], [Ts**2 / 2, Ts]])
-    H = np.array([[1.0, 0.0]])
+    if order not in (1, 2, 3):
+        raise ValueError(f"bias_order must be 1, 2 or 3, got {order}")
+    F = np.array([[Ts ** (j - i) / math.factorial(j - i) if j >= i else 0.0
+                   for j in range(order)] for i in range(order)])
+    q = Ts * bandwidth ** (2 * order)
+    # Q = q ∫_0^Ts e^{A t} e_r e_rᵀ e^{Aᵀ t} dt, e^{A t} e_r = [t^{r-1-i}/(r-1-i)!]_i
+    Q = np.array([[q * Ts ** (2 * order - 1 - i - j)
+                   / ((2 * order - 1 - i - j) * math.factorial(order - 1 - i)
+                      * math.factorial(order - 1 - j))
+                   for j in range(order)] for i in range(order)])
+    H = np.zeros((1, order))
+    H[0, 0] = 1.0
     P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, np.array([[1.0]]))
-    K = P @ H.T / (H @ P @ H.T + 1.0)
-    return float(K[0, 0]), float(K[1, 0] * Ts)
+    L = (P @ H.T / (H @ P @ H.T + 1.0))[:, 0]
+    return F, L
+
+
+def ramp_filter_gains(Ts: float, bandwidth: float) -> tuple[float, float]:
+    """``(α, β)`` of the ramp model (order 2): ``L = (α, β/T_s)``."""
+    _, L = polynomial_filter(Ts, bandwidth, 2)
+    return float(L[0]), float(L[1] * Ts)
 
 
 class InertialEstimator:
@@ -188,7 +209,10 @@ class InertialEstimator:
     fast state takes every innovation it can follow, and a payload's torque changes with
     the configuration only at the reference's pace), and the parameters would never
     learn. The bias then tracks the residual the parameters leave, ``r = y − Y_S π̂_S``:
-    what no parameter explains. Its model is a ramp per joint (``b`` and its rate ``ḃ``,
+    what no parameter explains (its model: a polynomial in time per joint, by default a
+    ramp, :func:`polynomial_filter`); when an update of the parameters explains a part of the
+    torque, that part is taken off the bias at once (``b ← b − Y_S Δπ̂``), so the two never
+    count it twice. Its model is a ramp per joint (``b`` and its rate ``ḃ``,
     driven by white jerk), filtered by the steady-state Kalman gain for a white residual
     noise: an α-β filter whose one knob is its bandwidth ``ω_b`` (the jerk intensity is
     ``q = r T_s ω_b⁴``, so ``ω_b`` is the filter's natural frequency). The rate lets the
@@ -209,6 +233,8 @@ class InertialEstimator:
         Estimate the bias ``b``.
     bias_bandwidth : float
         ``ω_b`` [rad/s] of the bias filter.
+    bias_order : {1, 2, 3}
+        Order of the bias model (:func:`polynomial_filter`).
     bias_bound : ndarray, shape (nv,)
         ``b̄`` [N·m].
     noise : ndarray, shape (nv,)
@@ -218,7 +244,7 @@ class InertialEstimator:
 
     def __init__(self, model: pin.Model, block: PayloadBlock | BodyBlock | None, Ts: float,
                  *, memory: float = 1.0, bias: bool = True, bias_bandwidth: float = 20.0,
-                 bias_bound: np.ndarray, noise: np.ndarray) -> None:
+                 bias_order: int = 2, bias_bound: np.ndarray, noise: np.ndarray) -> None:
         self.model, self.data = model, model.createData()
         self.block = block
         n = model.nv
@@ -237,7 +263,8 @@ class InertialEstimator:
         self.has_bias = bool(bias)
         self.bias_bound = np.asarray(bias_bound, dtype=float)
         self.bias_bandwidth = float(bias_bandwidth)
-        self.alpha, self.beta = ramp_filter_gains(Ts, bias_bandwidth)
+        self._F, self._L = polynomial_filter(Ts, bias_bandwidth, bias_order)
+        self.bias_order = int(bias_order)
         self._forget = 1.0 / np.sqrt(1.0 - Ts / memory)
         std = block.std if block is not None else np.zeros(0)
         self.P0 = np.diag(std**2)
@@ -248,8 +275,8 @@ class InertialEstimator:
     def reset(self) -> None:
         """Back to the nominal parameters, zero bias and the prior covariance."""
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
-        self._bias = np.zeros(self.n)
-        self._rate = np.zeros(self.n)
+        self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
+        self._bias = self._bstate[0]
         self.P = self.P0.copy()
         self.updates = 0
         self.last_residual = np.zeros(self.n)
@@ -275,15 +302,22 @@ class InertialEstimator:
 
     @property
     def bias_rate(self) -> np.ndarray:
-        """Estimated rate ``ḃ`` [N·m/s] of the bias, shape (nv,)."""
-        return self._rate
+        """Estimated rate ``ḃ`` [N·m/s] of the bias, shape (nv,) (zeros for order 1)."""
+        return self._bstate[1] if self.bias_order > 1 else np.zeros(self.n)
 
     def bias_ahead(self, dt: np.ndarray) -> np.ndarray:
         """The bias extrapolated ``dt`` [s] ahead of the middle of the last sample (shape
-        (K,)), with a rate that fades at the filter's bandwidth,
-        ``b + ḃ (1 − e^{−ω_b dt})/ω_b``; shape (K, nv)."""
+        (K,)) by its Taylor polynomial in a time that fades at the filter's bandwidth,
+        ``τ = (1 − e^{−ω_b dt})/ω_b`` (so an estimated rate is not extrapolated beyond the
+        filter's memory); shape (K, nv)."""
         w = self.bias_bandwidth
-        return self._bias + np.multiply.outer((1.0 - np.exp(-w * dt)) / w, self._rate)
+        tau = (1.0 - np.exp(-w * dt)) / w
+        out = np.broadcast_to(self._bias, (len(dt), self.n)).copy()
+        if self.bias_order > 1:
+            out += np.multiply.outer(tau, self._bstate[1])
+        if self.bias_order > 2:
+            out += np.multiply.outer(0.5 * tau * tau, self._bstate[2])
+        return out
 
     def masses(self) -> np.ndarray:
         """Payload mass, or each adapted link's mass [kg]."""
@@ -328,15 +362,20 @@ class InertialEstimator:
                 P *= np.multiply.outer(sc, sc)
             P[:] = 0.5 * (P + P.T)
             self.block.constrain(theta)
+            pi_old = self._pi
             self._refresh()
             y = tau - known - YS @ self._pi  # what the new parameters leave
+            if self.has_bias:
+                # what the parameters now explain is no longer the bias's: hand it over
+                # at once, or bias and parameters would count it twice while the bias
+                # filter catches up
+                self._bstate[0] -= YS @ (self._pi - pi_old)
         if self.has_bias:
-            b, bd = self._bias, self._rate
-            b += self.Ts * bd  # the state at the middle of this sample
-            e = y - b
-            b += self.alpha * e
-            bd += (self.beta / self.Ts) * e
-            np.clip(b, -self.bias_bound, self.bias_bound, out=b)
+            st = self._bstate
+            st[:] = self._F @ st  # the state at the middle of this sample
+            e = y - st[0]
+            st += np.multiply.outer(self._L, e)
+            np.clip(st[0], -self.bias_bound, self.bias_bound, out=st[0])
         self.updates += 1
         self.last_residual = resid
         return resid

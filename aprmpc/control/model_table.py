@@ -67,6 +67,8 @@ class ModelTable:
         self.gain, self.a_bar = gain, np.asarray(a_bar, dtype=float)
         #: ideal tube terms for the input tightening of each stage (None: no tightening)
         self.tube: TubeTerms | None = None
+        #: called with the row index after every row is computed (the controller's checks)
+        self.on_row = None
         self.cols = regressor_cols
         n = model.nv
         self.n, self.nx = n, 2 * n
@@ -98,6 +100,7 @@ class ModelTable:
         self.delta_B = np.zeros((cap, nx))
         self.a_eff = np.zeros((cap, n))
         self.Minv = np.zeros((cap, n, n))
+        self.term_ok = np.zeros(cap, dtype=bool)
 
     def reset(self, t0: float) -> None:
         """Forget every row; the grid starts at ``t0`` [s]."""
@@ -120,7 +123,8 @@ class ModelTable:
         if upto - keep_from > self.cap:  # window larger than the buffer: grow it
             old = {k: getattr(self, k) for k in ("xr", "acc", "u", "tau_rest", "Y", "A", "B",
                                                  "D", "K", "v_term", "D_res", "u_tight",
-                                                 "delta_A", "delta_B", "a_eff", "Minv")}
+                                                 "delta_A", "delta_B", "a_eff", "Minv",
+                                                 "term_ok")}
             self.cap = 2 * (upto - keep_from)
             self._alloc()
             live = max(self.ref_end - keep_from, 0)
@@ -129,7 +133,7 @@ class ModelTable:
         else:
             live = max(self.ref_end - keep_from, 0)
             for k in ("xr", "acc", "u", "tau_rest", "Y", "A", "B", "D", "K", "v_term",
-                      "D_res", "u_tight", "delta_A", "delta_B", "a_eff", "Minv"):
+                      "D_res", "u_tight", "delta_A", "delta_B", "a_eff", "Minv", "term_ok"):
                 arr = getattr(self, k)
                 arr[:live] = arr[shift : shift + live]
         self.base = keep_from
@@ -218,6 +222,8 @@ class ModelTable:
         if self.tube is not None:
             self.u_tight[r] = self.tube.input_terms(K, self.Np)
         self.computed += 1
+        if self.on_row is not None:
+            self.on_row(r)
 
     # ------------------------------------------------------------------ views
     def rows(self, k: int, length: int) -> slice:

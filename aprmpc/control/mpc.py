@@ -45,7 +45,7 @@ from ..exceptions import InfeasibleSettings
 from ..model.inertial import set_body_parameters
 from ..model.reference import ProjectedReference
 from .ancillary import InertiaShapedGain
-from .condensed_qp import CondensedQP, QPSettings
+from .condensed_qp import INF, CondensedQP, QPSettings
 from .controller import Controller
 from .estimator import GradientEstimator
 from .inertial_estimator import BodyBlock, InertialEstimator, PayloadBlock
@@ -89,7 +89,10 @@ class MPCSettings:
     param_memory : float
         Forgetting memory ``T_π`` [s] of the parameters.
     bias_bandwidth : float
-        Bandwidth ``ω_b`` [rad/s] of the bias filter (a ramp model: the bias and its rate).
+        Bandwidth ``ω_b`` [rad/s] of the bias filter.
+    bias_order : {1, 2, 3}
+        Order of the bias model: a random walk, a ramp (the bias and its rate), a
+        parabola (:func:`~aprmpc.control.inertial_estimator.polynomial_filter`).
     bias : bool
         Estimate the torque bias (with ``estimator="physical"``).
     bias_bound : float
@@ -119,6 +122,10 @@ class MPCSettings:
         at the reference's start.
     terminal_share : float
         Fraction of the largest admissible terminal set used.
+    terminal_bias : float
+        Bias (fraction of each torque limit) for which the terminal set is admissible;
+        a step whose bias estimate exceeds it does not enforce the terminal set (counted
+        as a relaxation): the set's torque margin is then not guaranteed.
     certify_horizon : float
         Length [s] of the reference over which the tube, the terminal set and the
         reference's admissibility are checked at ``reset()``; later samples are checked as
@@ -137,6 +144,10 @@ class MPCSettings:
     soft_constraints : bool
         When the hard QP fails, retry with exact-penalty soft state constraints before
         falling back to the candidate.
+    braking : bool
+        Constrain each joint's speed towards a position limit to what it can brake from
+        (``v + c q`` rows, see ``_make_qp``), so the state constraints stay feasible
+        whatever the reference does.
     refresh_tol : float
         Recompute the model rows already in the horizon when the inertial estimate moved
         by more than this fraction of its bodies' mass (and length) scales since they were
@@ -153,8 +164,9 @@ class MPCSettings:
     adapt: str | tuple = "payload"
     param_memory: float = 0.5
     bias_bandwidth: float = 20.0
+    bias_order: int = 2
     bias: bool = True
-    bias_bound: float = 0.1
+    bias_bound: float = 0.25
     mass_prior: float = 0.5
     lam: float = 0.01
     bias_gain: float = 0.5
@@ -170,6 +182,7 @@ class MPCSettings:
     terminal_constraint: bool = True
     terminal_weight: str = "ancillary"
     terminal_share: float = 0.9
+    terminal_bias: float = 0.05
     certify_horizon: float = 10.0
     v_limit_share: float = 1.0
     q_limit_margin: float = 0.0
@@ -177,6 +190,7 @@ class MPCSettings:
     projection_blend: float = 0.05
     terminal_position: float = 0.01
     soft_constraints: bool = True
+    braking: bool = True
     refresh_tol: float = 0.02
     qp: QPSettings | None = None
 
@@ -199,7 +213,7 @@ class MPCSettings:
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be > 0, got {val}")
-        for name in ("bias_bound", "mass_prior", "q_limit_margin"):
+        for name in ("bias_bound", "mass_prior", "q_limit_margin", "terminal_bias"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0):
                 raise ValueError(f"{name} must be >= 0, got {val}")
@@ -211,6 +225,8 @@ class MPCSettings:
                 arr = np.asarray(val, dtype=float)
                 if not (np.all(np.isfinite(arr)) and np.all(arr >= 0)):
                     raise ValueError(f"{name} must be finite and >= 0, got {val}")
+        if self.bias_order not in (1, 2, 3):
+            raise ValueError(f"bias_order must be 1, 2 or 3, got {self.bias_order!r}")
         if not 0 < self.terminal_share <= 1:
             raise ValueError(f"terminal_share must be in (0, 1], got {self.terminal_share}")
         rw = np.asarray(self.r_weight, dtype=float)
@@ -251,7 +267,7 @@ class RobustAdaptiveMPC(Controller):
             setattr(s, key, val)
         s.validate()
         self.cfg = s
-        n, nx, Np = self.nv, self.nx, s.Np
+        n, Np = self.nv, s.Np
         self.Np = Np
         self.model = robot.model.copy()  # the controller's own model (estimates go here)
         q_start = self.reference(0.0)[0]
@@ -264,10 +280,11 @@ class RobustAdaptiveMPC(Controller):
         if np.any(np.diag(self.Q) < 0):
             raise ValueError("q_weight, v_weight must be >= 0")
         self.gain = InertiaShapedGain(n, self.Ts, s.kf_bandwidth, s.kf_ratio)
-        self.qp = CondensedQP(nx, n, Np, self.Q, self.R, s.qp or QPSettings())
+        self.qp = None  # built by the first certification (its rows depend on it)
         self.x_lo = np.concatenate([robot.q_min + s.q_limit_margin, -s.v_limit_share * robot.v_max])
         self.x_hi = np.concatenate([robot.q_max - s.q_limit_margin, s.v_limit_share * robot.v_max])
         self.bias_max = s.bias_bound * self.tau_max
+        self.bias_term = min(s.terminal_bias, s.bias_bound) * self.tau_max
         self._adapt_ids = self._adapted_joints(s.adapt) if s.estimator == "physical" else ()
         self.reset()
 
@@ -311,6 +328,7 @@ class RobustAdaptiveMPC(Controller):
         if getattr(self, "_certified_t0", None) != self.t0:
             self._build(self.t0)  # the certificate depends on t0 only: computed once
         self.table.tube = self.tube
+        self.table.on_row = self._check_row
         self.table.reset(t0)
         self._make_estimator()
         self.qp.reset()
@@ -332,7 +350,6 @@ class RobustAdaptiveMPC(Controller):
         self.soft_solves = 0
         self.w_exits = 0
         self.certificate_violations = 0
-        self._certified_upto = self.table.end
         self._pi_tab = self.inertial.pi.copy() if self.inertial is not None else None
         if self._adapt_ids:
             scale = self.inertial.block.mass_scale
@@ -407,7 +424,6 @@ class RobustAdaptiveMPC(Controller):
         dA = np.zeros((nx, nx))
         dB = np.zeros(nx)
         a_eff = np.zeros(n)
-        dres = np.zeros(nx)
         for m in range(0, M_check):
             tab.ensure(m)
             r = m - tab.base
@@ -415,9 +431,9 @@ class RobustAdaptiveMPC(Controller):
             np.maximum(dA, tab.delta_A[r], out=dA)
             np.maximum(dB, tab.delta_B[r], out=dB)
             a_eff = np.maximum(a_eff, tab.a_eff[r])
-            dres = np.maximum(dres, np.abs(g.V_inv @ tab.D_res[r]))
             if m % stride == 0:
                 samples.append({"t": self.t0 + m * self.Ts, "xr": tab.xr[r].copy(),
+                                "M_diag": np.diag(np.linalg.inv(tab.Minv[r])),
                                 "xr_next": tab.xr[r + 1].copy(),
                                 "K": tab.K[r].copy(), "u": tab.u[r].copy(),
                                 "v_term": tab.v_term[r].copy(),
@@ -469,47 +485,69 @@ class RobustAdaptiveMPC(Controller):
         self._u_infl = np.zeros(n)  # |K V| 1 ε, added per entry below
         # reference admissibility at the last stage (the tightest) and the terminal data
         hN = self.hx[Np]
-        KV, U_margin = [], []
-        state_margin = np.full(nx, np.inf)
-        self.inadmissible = 0
+        bias_t = self.bias_term * (s.estimator in ("physical", "bias"))
+        rows = []
         for smp in samples:
             xr, K = smp["xr"], smp["K"]
             ut = smp["u_tight"] + np.abs(K @ g.V) @ self.eps
             raw_u = self.tau_max - np.abs(smp["u"] + smp["v_term"])
             raw_v = self.x_hi[n:] - np.abs(xr[n:])
-            tight_u = raw_u - ut - self.bias_max * (s.estimator in ("physical", "bias"))
-            tight_v = raw_v - hN[n:]
-            t_m = smp["t"]
-            for kind, raw, tight in (("torque", raw_u, tight_u), ("velocity", raw_v, tight_v)):
-                bad = (raw > 0) & (tight <= 0)
-                if bad.any():
-                    j = int(np.argmax(bad))
-                    raise InfeasibleSettings(
-                        f"joint {j + 1}: at t = {t_m:.3f} s the reference's {kind} is "
-                        f"admissible but not after the tube's tightening at stage {Np} "
-                        f"(margin {tight[j]:.3g}); reduce w_bound or bias_bound, or raise "
-                        "kf_bandwidth")
-            if np.any(raw_u <= 0) or np.any(raw_v <= 0):
-                self.inadmissible += 1  # the reference itself leaves U or X here
-                continue
-            KV.append(np.abs(K @ g.V))
-            U_margin.append(tight_u)
-            pos = np.minimum(self.x_hi[:n] - hN[:n] - xr[:n], xr[:n] - self.x_lo[:n] - hN[:n])
-            state_margin = np.minimum(state_margin, np.concatenate([pos, tight_v]))
+            rows.append((smp, raw_u, raw_v, raw_u - ut - bias_t, raw_v - hN[n:],
+                         np.abs(g.V_inv @ smp["D_res"])))
+        raw_u, raw_v, tight_u, tight_v, dz = (np.array([r[i] for r in rows]) for i in range(1, 6))
+        for kind, raw, tight in (("torque", raw_u, tight_u), ("velocity", raw_v, tight_v)):
+            # a joint whose reference stays inside the limits must stay inside after the
+            # tightening; one whose reference leaves them is followed where it can be
+            keeps = np.all(raw > 0, axis=0)
+            bad = keeps[None, :] & (tight <= 0)
+            if bad.any():
+                i, j = np.unravel_index(int(np.argmax(bad)), bad.shape)
+                raise InfeasibleSettings(
+                    f"joint {j + 1}: at t = {rows[i][0]['t']:.3f} s the reference's {kind} is "
+                    f"admissible but not after the tube's tightening at stage {Np} "
+                    f"(margin {tight[i, j]:.3g}); reduce w_bound or bias_bound, or raise "
+                    "kf_bandwidth")
+        # points where the terminal set can be admissible and invariant: inside the
+        # tightened sets with room, and where the reference is smooth (a reference jump
+        # makes D' huge for a sample: no set is invariant there)
+        self._d_cap = 10.0 * np.median(dz, axis=0) + 1e-12
+        # room a point needs: twice the smallest invariant box (so the LP has a choice)
+        lam = np.abs(g.poles)
+        Mc = np.diag(lam) + self.delta_A_cert
+        c = self._terminal_c()
+        beta_req = 2.0 * np.linalg.solve(np.eye(nx) - Mc - 0.25 * np.diag(1.0 - lam),
+                                         Mc @ c + self._d_cap)
+        ext_req = np.abs(g.V) @ beta_req
+        KVreq = np.array([np.abs(r[0]["K"] @ g.V) @ beta_req for r in rows])
+        pos_room = np.array([np.minimum(self.x_hi[:n] - hN[:n] - r[0]["xr"][:n],
+                                        r[0]["xr"][:n] - self.x_lo[:n] - hN[:n]) for r in rows])
+        ok = (np.all(tight_u >= KVreq, axis=1) & np.all(tight_v >= ext_req[n:], axis=1)
+              & np.all(pos_room >= ext_req[:n], axis=1) & np.all(dz <= self._d_cap, axis=1))
+        self.inadmissible = int(np.sum(~ok))
         if self.inadmissible:
-            logger.warning("%s: the reference leaves the torque or velocity limits at %d of %d "
-                           "checked points; the controller follows its admissible part",
+            logger.warning("%s: at %d of %d checked points the reference leaves the torque or "
+                           "velocity limits (after the tube) or jumps; the controller follows "
+                           "its admissible part and does not enforce the terminal set there",
                            self.name, self.inadmissible, len(samples))
+        KV, U_margin = [], []
+        state_margin = np.full(nx, np.inf)
+        dres = np.zeros(nx)
+        for (smp, *_), good, tu, tv, d in zip(rows, ok, tight_u, tight_v, dz, strict=True):
+            if not good:
+                continue
+            xr = smp["xr"]
+            KV.append(np.abs(smp["K"] @ g.V))
+            U_margin.append(tu)
+            pos = np.minimum(self.x_hi[:n] - hN[:n] - xr[:n], xr[:n] - self.x_lo[:n] - hN[:n])
+            state_margin = np.minimum(state_margin, np.concatenate([pos, tv]))
+            dres = np.maximum(dres, d)
         self._tight_slack = hN
         # terminal set
         if s.terminal_constraint and KV:
-            if tube is not None:
-                c = (np.abs(np.linalg.matrix_power(np.diag(g.poles), Np - 1) @ g.V_inv
-                            @ g.B_tilde) @ self.a_eff_cert) + self.eps
-            else:
-                c = self.eps.copy()
+            c = self._terminal_c()
             try:
-                self.terminal = terminal_set(g, c, dres * 1.25, self.delta_A_cert,
+                self.terminal = terminal_set(g, c, np.maximum(dres, self._d_cap),
+                                             self.delta_A_cert,
                                              state_margin, np.array(KV), np.array(U_margin),
                                              s.terminal_share)
                 self._shrink_for_nonlinearity(samples, c)
@@ -532,7 +570,54 @@ class RobustAdaptiveMPC(Controller):
             r0 = tab.rows(0, 1).start
             self.H, _ = lqr(tab.A[r0], tab.B[r0], self.Q, self.R)
             self.terminal_gamma = float("nan")
+        self._make_qp(samples)
         self.qp.set_terminal_weight(self.H)
+
+    def _make_qp(self, samples: list[dict]) -> None:
+        """The braking rows and the QP. ``v + c q ∈ [c q_min, c q_max]`` per joint, with
+        ``c = 2 a_b / v_max``: the chord under ``|v| ≤ sqrt(2 a_b d)`` (d: distance to the
+        limit the joint moves towards), so a joint that satisfies it can stop before the
+        limit at the deceleration ``a_b`` — half of what the torque left by the
+        feedforward, the tube and the bias can give at the checked points. Without them a
+        reference that jumps or runs into a limit drives the arm, within a horizon too
+        short to brake, into states from which no input keeps it inside X."""
+        s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
+        finite = (np.isfinite(self.x_lo[:n]) & np.isfinite(self.x_hi[:n])
+                  & np.isfinite(self.x_hi[n:]) & (self.x_hi[n:] > 0))
+        c = np.zeros(n)
+        if s.braking and samples:
+            bias_t = self.bias_term * (s.estimator in ("physical", "bias"))
+            room = np.min([(self.tau_max - np.abs(smp["u"]) - smp["u_tight"] - bias_t)
+                           / smp["M_diag"] for smp in samples], axis=0)
+            a_b = 0.5 * np.maximum(room, 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                c = np.where(finite & (a_b > 0), 2.0 * a_b / self.x_hi[n:], 0.0)
+        self.brake_c = c
+        row_map = None
+        hx = self.hx[1:]
+        lo, hi = self._x_lo_t, self._x_hi_t
+        if np.any(c > 0):
+            row_map = np.vstack([np.eye(nx), np.hstack([np.diag(c), np.eye(n)])])
+            tb = c * hx[:, :n] + hx[:, n:]  # tightening of the combination
+            on = c > 0
+            blo = np.where(on, c * self.x_lo[:n] + tb, -INF)
+            bhi = np.where(on, c * self.x_hi[:n] - tb, INF)
+            lo, hi = np.hstack([lo, blo]), np.hstack([hi, bhi])
+        self._rows_lo, self._rows_hi = lo, hi  # (Np, nr), absolute
+        self._row_map = np.eye(nx) if row_map is None else row_map
+        nr = self._row_map.shape[0]
+        scale = np.concatenate([np.full(n, 1e-3), np.full(n, 1e-2), np.full(nr - nx, 1e-2)])
+        self._soft_scale = np.tile(scale, Np)
+        self.qp = CondensedQP(nx, n, Np, self.Q, self.R, s.qp or QPSettings(), row_map)
+
+    def _terminal_c(self) -> np.ndarray:
+        """The propagated disturbance in the terminal invariance condition (``z`` units):
+        ``|Λ|^{N−1} |V^{-1} B̃| ā_eff + ε``."""
+        g = self.gain
+        if self.tube is None:
+            return self.eps.copy()
+        return (np.abs(np.linalg.matrix_power(np.diag(g.poles), self.Np - 1) @ g.V_inv
+                       @ g.B_tilde) @ self.a_eff_cert) + self.eps
 
     def _shrink_for_nonlinearity(self, samples: list[dict], c: np.ndarray) -> None:
         """Shrink the terminal box until it is invariant for the nonlinear arm too: from
@@ -607,6 +692,7 @@ class RobustAdaptiveMPC(Controller):
             self.inertial = InertialEstimator(
                 self.robot.model, block, self.Ts, memory=s.param_memory,
                 bias=s.bias or s.estimator == "bias", bias_bandwidth=s.bias_bandwidth,
+                bias_order=s.bias_order,
                 bias_bound=self.bias_max, noise=Mii)
 
     def _body_length(self, j: int) -> float:
@@ -664,7 +750,6 @@ class RobustAdaptiveMPC(Controller):
         c1 = clock()
         # 2. model along the reference
         tab.ensure(k)
-        self._check_new_entries()
         rows = tab.rows(k, Np)
         r0 = rows.start
         A, B, D = tab.A[rows], tab.B[rows], tab.D[rows]
@@ -683,9 +768,9 @@ class RobustAdaptiveMPC(Controller):
         term = self.terminal
         qp.condense(A, B, D, e0, term.V_inv if term is not None else None)
         E_free = qp.E_free
-        ref_next = Xr[1:].ravel()
-        l = self._x_lo_t.ravel() - ref_next - E_free
-        u = self._x_hi_t.ravel() - ref_next - E_free
+        ref_rows = (Xr[1:] @ self._row_map.T).ravel()
+        l = self._rows_lo.ravel() - ref_rows - qp.E_rows
+        u = self._rows_hi.ravel() - ref_rows - qp.E_rows
         if self.tube is not None:
             u_hi = self.tau_max - tab.u_tight[r0 + np.arange(Np), np.arange(Np)] - self._u_eps(rows)
         else:
@@ -693,7 +778,8 @@ class RobustAdaptiveMPC(Controller):
         uff = Uff.ravel()
         lb = -u_hi.ravel() - uff
         ub = u_hi.ravel() - uff
-        enforce = term is not None and self._terminal_next
+        enforce = (term is not None and self._terminal_next and self._bias_in_budget()
+                   and bool(tab.term_ok[r0 + Np]))
         lt = ut = None
         if enforce:
             zf = term.V_inv @ E_free[-nx:]
@@ -713,7 +799,7 @@ class RobustAdaptiveMPC(Controller):
         elif term is not None and not enforce:
             status = QP_RELAXED
         if not ok and s.soft_constraints:
-            ok, it3 = qp.solve_soft(l, u, lb, ub, warm, self._row_scale())
+            ok, it3 = qp.solve_soft(l, u, lb, ub, warm, self._soft_scale)
             iters += it3
             if ok:
                 status = QP_SOFT
@@ -791,9 +877,12 @@ class RobustAdaptiveMPC(Controller):
         K = self.table.K[rows]
         return np.abs(K @ self.gain.V) @ self.eps
 
-    def _row_scale(self) -> np.ndarray:
-        n = self.nv
-        return np.tile(np.concatenate([np.full(n, 1e-3), np.full(n, 1e-2)]), self.Np)
+    def _bias_in_budget(self) -> bool:
+        """The bias estimate is within the one the terminal set was made admissible for."""
+        inertial = self.inertial
+        if inertial is None or not inertial.has_bias:
+            return True
+        return bool(np.all(np.abs(inertial.bias) <= self.bias_term))
 
     def _push_estimate(self, k: int) -> None:
         """Write the inertial estimate into the model; recompute the table's rows when it
@@ -805,17 +894,36 @@ class RobustAdaptiveMPC(Controller):
             self.table.invalidate(k)
             self._pi_tab = pi.copy()
 
-    def _check_new_entries(self) -> None:
-        """Certificate of the rows computed since the last check (beyond ``reset``'s)."""
-        tab = self.table
-        if tab.end <= self._certified_upto:
+    def _check_row(self, r: int) -> None:
+        """Checks of a new row of the table (its reference point enters the horizon): the
+        certificate of the ancillary loop (a violation is counted) and whether the terminal
+        set is admissible and invariant there (``term_ok``)."""
+        tab, g, n, nx_ = self.table, self.gain, self.nv, self.nx
+        if (np.any(tab.delta_A[r] > self.delta_A_cert) or np.any(tab.delta_B[r] > self.delta_B_cert)
+                or np.any(tab.a_eff[r] > self.a_eff_cert)):
+            self.certificate_violations += 1
+        term = self.terminal
+        if term is None:
             return
-        rows = slice(self._certified_upto - tab.base, tab.end - tab.base)
-        bad = (np.any(tab.delta_A[rows] > self.delta_A_cert, axis=(1, 2))
-               | np.any(tab.delta_B[rows] > self.delta_B_cert, axis=1)
-               | np.any(tab.a_eff[rows] > self.a_eff_cert, axis=1))
-        self.certificate_violations += int(np.sum(bad))
-        self._certified_upto = tab.end
+        Np = self.Np
+        KV = np.abs(tab.K[r] @ g.V)
+        hN = self.hx[Np]
+        tight_u = (self.tau_max - np.abs(tab.u[r] + tab.v_term[r]) - tab.u_tight[r, Np]
+                   - KV @ self.eps - self.bias_term * (self.inertial is not None))
+        xr = tab.xr[r]
+        room = np.concatenate([
+            np.minimum(self.x_hi[:n] - hN[:n] - xr[:n], xr[:n] - self.x_lo[:n] - hN[:n]),
+            self.x_hi[n:] - np.abs(xr[n:]) - hN[n:]])
+        ok = bool(np.all(KV @ term.beta <= tight_u) and np.all(term.extent <= room)
+                  and np.all(np.abs(g.V_inv @ tab.D_res[r]) <= self._d_cap))
+        c = self.brake_c
+        if ok and np.any(c > 0):
+            on = c > 0
+            s_r = xr[n:] + c * xr[:n]
+            ext = c * term.extent[:n] + term.extent[n:]
+            lo, hi = self._rows_lo[-1, nx_:], self._rows_hi[-1, nx_:]
+            ok = bool(np.all((s_r - ext >= lo) | ~on) and np.all((s_r + ext <= hi) | ~on))
+        tab.term_ok[r] = ok
 
     def _fallback(self, k: int, e0: np.ndarray) -> np.ndarray:
         """Theorem 2's candidate: the shifted plan plus ``K (e − ē)``, or the terminal law

@@ -17,11 +17,12 @@ left, ``D'_m``, is of order ``T_s³``.
     \qquad c = |\Lambda|^{N-1} |V^{-1}\tilde B|\,\bar a_{eff} + \varepsilon,
 
 (componentwise) with ``Δ⁺`` the certified deviation of the true closed loops from ``Ā``,
-``ε`` the tube's inflation and ``d ≥ |V^{-1} D'_m|``; it is admissible when ``|V| β`` fits in the state set
-tightened for stage ``N`` around every reference point, and ``|K_m V| β + |u_m + v_m| + b̄``
-in the tightened torque range (``b̄``: bound of the bias estimate). :func:`terminal_set`
-takes the largest admissible invariant ``β`` (two small LPs) and raises, naming the joint
-and the setting to change, when there is none.
+``ε`` the tube's inflation and ``d ≥ |V^{-1} D'_m|``; it is admissible when ``|V| β`` fits
+in the state set tightened for stage ``N`` around every reference point, and
+``|K_m V| β + |u_m + v_m| + b̄_T`` in the tightened torque range (``b̄_T``: the bias the set
+is made admissible for; a step with a larger bias estimate does not enforce it).
+:func:`terminal_set` takes the largest admissible invariant ``β`` (two small LPs) and
+raises, naming the joint and the setting to change, when there is none.
 
 **Terminal weight.** ``H = γ H₀`` with ``H₀ = Āᵀ H₀ Ā + Q + K̄ᵀ R K̄`` and the smallest ``γ ≥ 1``
 such that ``(A_m + B_m K_m)ᵀ H (A_m + B_m K_m) − H + Q + K_mᵀ R K_m ⪯ 0`` at every checked
@@ -123,7 +124,8 @@ def invariance_gap(gain: InertiaShapedGain, c: np.ndarray, d: np.ndarray,
 
 def terminal_set(gain: InertiaShapedGain, c: np.ndarray, d: np.ndarray,
                  delta_A: np.ndarray, state_margin: np.ndarray, KV_abs: np.ndarray,
-                 input_margin: np.ndarray, share: float = 0.9) -> TerminalSet:
+                 input_margin: np.ndarray, share: float = 0.9,
+                 slack: float = 0.25) -> TerminalSet:
     """The largest admissible, robustly invariant terminal box (two small LPs).
 
     First the largest common size ``τ`` (``β = τ 1``), then, keeping ``β ≥ τ 1``, the
@@ -146,6 +148,10 @@ def terminal_set(gain: InertiaShapedGain, c: np.ndarray, d: np.ndarray,
         Torque left for ``|K_m e|`` at the checked points [N·m].
     share : float
         Fraction of the margins used (slack for the points not checked).
+    slack : float
+        Fraction of each component's contraction ``(1 − |λ_i|) β_i`` kept free in the
+        invariance condition, for what the nonlinear arm adds to the linear image (checked
+        by the controller).
 
     Raises
     ------
@@ -168,7 +174,8 @@ def terminal_set(gain: InertiaShapedGain, c: np.ndarray, d: np.ndarray,
             "raise q_limit_margin/the joint's limits")
     V_abs = np.abs(gain.V)
     big = 1e6
-    rows = [np.hstack([-(np.eye(nx) - Mc), np.zeros((nx, 1))])]  # invariance
+    reserve = slack * np.diag(1.0 - lam)
+    rows = [np.hstack([-(np.eye(nx) - Mc - reserve), np.zeros((nx, 1))])]  # invariance
     rhs = [-rhs_inv]
     fin = np.isfinite(state_margin)
     rows.append(np.hstack([V_abs[fin], np.zeros((int(fin.sum()), 1))]))

@@ -11,9 +11,9 @@ while the inertial estimate moves; a torque bound ``w̄`` maps into it through
 
 **Tube.** Under the ancillary law ``δu = K_k e`` (:mod:`~aprmpc.control.ancillary`) the
 error obeys ``e⁺ = (Ā + Δ_k) e + (B̃ + ΔB_k) a_w`` with ``Ā`` fixed and Schur, ``Δ_k`` zero
-in the velocity rows (by design) and small elsewhere, and ``ΔB_k`` small. A disturbance entering ``i`` steps before stage ``j`` contributes
-``Ā^i B̃ a_w`` (ideal part), so the predictions are tightened (Chisci, Rossiter & Zappa 2001)
-by the box hulls
+in the velocity rows (by design) and small elsewhere, and ``ΔB_k`` small. A disturbance
+entering ``i`` steps before stage ``j`` contributes ``Ā^i B̃ a_w`` (ideal part), so the
+predictions are tightened (Chisci, Rossiter & Zappa 2001) by the box hulls
 
 .. math::
 

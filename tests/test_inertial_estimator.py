@@ -1,0 +1,194 @@
+"""The inertial-parameter and bias estimator: the regression is the arm's dynamics, every
+estimate is physical, a payload is identified fast, and adaptation is not inert."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from _factories import TS, run_plant
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import aprmpc
+from aprmpc.control.inertial_estimator import (
+    BodyBlock,
+    InertialEstimator,
+    PayloadBlock,
+    payload_map,
+    ramp_filter_gains,
+)
+from aprmpc.model.inertial import CholeskyInertia, all_parameters, pseudo_inertia
+
+
+def test_regressor_times_parameters_is_the_inverse_dynamics(three_link, rng):
+    """Y(q, v, a) π equals Pinocchio's RNEA for random states (the linear-in-parameters
+    form the estimator relies on)."""
+    m = three_link.model
+    d = m.createData()
+    pi = all_parameters(m)
+    for _ in range(5):
+        q, v, a = rng.standard_normal((3, 3))
+        Y = pin.computeJointTorqueRegressor(m, d, q, v, a)
+        np.testing.assert_allclose(Y @ pi, pin.rnea(m, d, q, v, a), atol=1e-10)
+
+
+def test_payload_map_is_a_point_mass_added_to_the_link(rng):
+    """payload_map(X)·(m, m c) is Pinocchio's own transform of a point mass at c in frame
+    X, except for the neglected rotational inertia of the mass about the frame's origin,
+    R m(|c|²1 − ccᵀ) Rᵀ (second order in the offset), for random frames and offsets."""
+    idx = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
+    for _ in range(5):
+        X = pin.SE3.Random()
+        m, c = 1.7, 0.1 * rng.standard_normal(3)
+        exact = X.act(pin.Inertia(m, c, np.zeros((3, 3)))).toDynamicParameters()
+        approx = payload_map(X) @ np.concatenate([[m], m * c])
+        R = X.rotation
+        neglected = R @ (m * (c @ c * np.eye(3) - np.outer(c, c))) @ R.T
+        np.testing.assert_allclose(approx[:4], exact[:4], atol=1e-12)
+        np.testing.assert_allclose(approx[4:] + [neglected[i, j] for i, j in idx], exact[4:],
+                                   atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=10, max_size=10))
+def test_every_log_cholesky_coordinate_is_a_physical_body(phi):
+    """For any coordinates the body has positive mass and a positive-definite pseudo-
+    inertia (positive-definite inertia satisfying the triangle inequalities)."""
+    body = CholeskyInertia(2.0, 0.5)
+    pi, _ = body.parameters(np.array(phi))
+    assert pi[0] > 0
+    assert np.linalg.eigvalsh(pseudo_inertia(pi))[0] > 0
+    inertia = pin.Inertia.FromDynamicParameters(pi)
+    ev = np.linalg.eigvalsh(inertia.inertia)
+    assert ev[0] > -1e-9 * ev[-1] and ev[2] <= ev[0] + ev[1] + 1e-9 * ev[-1]
+
+
+def test_log_cholesky_round_trip_and_jacobian(three_link):
+    """Coordinates of a body give its parameters back (to the regularisation of a thin rod's
+    zero axial inertia, eps·m_ref·ℓ²), and ∂π/∂φ matches central finite differences."""
+    pi0 = three_link.model.inertias[2].toDynamicParameters()
+    body = CholeskyInertia(8.0, 1.75)
+    phi = body.to_coordinates(pi0)
+    pi, J = body.parameters(phi)
+    np.testing.assert_allclose(pi, pi0, atol=3 * body.eps * 8.0 * 1.75**2)
+    h = 1e-6
+    fd = np.array([(body.parameters(phi + h * e)[0] - body.parameters(phi - h * e)[0]) / (2 * h)
+                   for e in np.eye(10)]).T
+    np.testing.assert_allclose(J, fd, atol=1e-6 * np.abs(J).max())
+
+
+def test_ramp_filter_gains_are_the_steady_state_kalman_gains():
+    """ramp_filter_gains equals the gain of a Kalman filter iterated to convergence on the
+    ramp model with the same noises."""
+    Ts, w = 0.01, 20.0
+    alpha, beta = ramp_filter_gains(Ts, w)
+    F = np.array([[1.0, Ts], [0.0, 1.0]])
+    q = Ts * w**4
+    Q = q * np.array([[Ts**3 / 3, Ts**2 / 2], [Ts**2 / 2, Ts]])
+    P = np.eye(2)
+    for _ in range(5000):
+        P = F @ P @ F.T + Q
+        K = P[:, 0] / (P[0, 0] + 1.0)
+        P = P - np.outer(K, P[0])
+    np.testing.assert_allclose([alpha, beta], [K[0], K[1] * Ts], rtol=1e-6)
+
+
+def _estimator(robot, block, **kw):
+    Mii = np.diag(robot.mass_matrix(robot.q_home))
+    return InertialEstimator(robot.model, block, TS, bias_bound=0.2 * robot.tau_max,
+                             noise=Mii, **kw)
+
+
+def test_payload_estimate_recovers_a_payload_from_the_plant(three_link):
+    """Regressing a 3 kg payload's plant (open-loop data from computed torque) the payload
+    estimate reaches 3 kg within 2 %, with the bias off."""
+    ref = aprmpc.default_reference(three_link)
+    cfg = aprmpc.PlantConfig(payload_mass=3.0)
+    rec = run_plant(aprmpc.ComputedTorque(three_link, ref), cfg, duration=3.0)
+    est = _estimator(three_link, PayloadBlock(three_link.model, three_link.ee_frame, 10.0),
+                     bias=False)
+    for k in range(len(rec) - 1):
+        est.update(rec.x_true[k], rec.x_true[k + 1], rec.u_applied[k])
+    assert est.masses()[0] == pytest.approx(3.0, rel=0.02)
+
+
+def test_no_excitation_no_drift_and_bounded_covariance(three_link):
+    """Holding still (no excitation, exact data) the estimate does not move and the
+    covariance stays at most its prior (no wind-up)."""
+    est = _estimator(three_link, BodyBlock(three_link.model, [3], [20.0], [1.0]), bias=False)
+    q = np.array([0.2, -0.3, 0.1])
+    x = np.concatenate([q, np.zeros(3)])
+    tau = three_link.gravity(q)
+    theta0 = est.theta.copy()
+    for _ in range(500):
+        est.update(x, x, tau)
+    np.testing.assert_allclose(est.theta, theta0, atol=1e-5)  # rod regularisation
+    assert np.all(np.diag(est.P) <= np.diag(est.P0) * (1 + 1e-12))
+
+
+def test_link_estimates_stay_physical_along_a_run(three_link):
+    """With every link adapting (log-Cholesky) on the disturbed task each estimate of the
+    run has positive mass and a positive-definite pseudo-inertia."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.APRMPC(three_link, ref, adapt="all")
+    plant = aprmpc.Plant(three_link, aprmpc.make_scenario("disturbed", three_link).config)
+    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(3)]))
+    worst = np.inf
+    for k in range(300):
+        x = plant.step(ctrl.step(k * TS, x), TS)
+        pi = ctrl.inertial.pi
+        for b in range(3):
+            worst = min(worst, np.linalg.eigvalsh(pseudo_inertia(pi[10 * b : 10 * b + 10]))[0])
+    assert worst > 0
+
+
+# ---------------------------------------------------------------- in closed loop
+@pytest.fixture(scope="module")
+def pickup(three_link):
+    """APRMPC on the payload pick-up scenario (3 kg at t = 3 s), with its mass estimate."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.APRMPC(three_link, ref)
+    plant = aprmpc.Plant(three_link, aprmpc.make_scenario("payload_pickup", three_link).config)
+    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(3)]))
+    mass = []
+    for k in range(800):
+        x = plant.step(ctrl.step(k * TS, x), TS)
+        mass.append(ctrl.inertial.masses()[0])
+    return np.array(mass)
+
+
+def test_payload_mass_converges_within_two_seconds_of_the_pickup(pickup):
+    """The payload mass estimate is within 10 % of the 3 kg truth from 2 s after the pick-up
+    on (the reference's own motion is the excitation), and near 0 before it."""
+    t = TS * np.arange(1, len(pickup) + 1)
+    assert np.all(np.abs(pickup[t >= 5.0] - 3.0) <= 0.3)
+    assert np.all(np.abs(pickup[(t > 0.5) & (t < 3.0)]) <= 0.1)
+
+
+@pytest.mark.slow
+def test_parameters_cut_the_prediction_error_with_the_bias_off(three_link):
+    """With the bias off, on the payload run the adapted model's one-step prediction error
+    after convergence (5-8 s) is at least 10 times below the nominal model's: the
+    parameter estimate is not inert."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.APRMPC(three_link, ref, bias=False)
+    rec = run_plant(ctrl, aprmpc.make_scenario("payload_pickup", three_link).config,
+                    duration=8.0)
+    m = rec.t >= 5.0
+    assert np.median(rec.pred_error[m]) * 10 < np.median(rec.pred_error_nominal[m])
+
+
+@pytest.mark.slow
+def test_adaptation_beats_the_bias_alone_on_a_payload(three_link):
+    """After a payload pick-up APRMPC's tail RMSE is below the offset-free MPC's (the same
+    bias filter, no parameters) by more than a factor 2, and no worse in the two seconds
+    after the pick-up: the parameters predict over the horizon what a bias only follows."""
+    cfg = aprmpc.make_scenario("payload_pickup", three_link).config
+    ref = aprmpc.default_reference(three_link)
+    apr = run_plant(aprmpc.APRMPC(three_link, ref), cfg, duration=8.0)
+    ofm = run_plant(aprmpc.OffsetFreeMPC(three_link, ref), cfg, duration=8.0)
+    assert apr.meta["metrics"]["rmse_tail"] * 2 < ofm.meta["metrics"]["rmse_tail"]
+    w = (apr.t >= 3.0) & (apr.t < 5.0)
+    after = [aprmpc.rmse(r.q_true[w], r.q_ref[w]) for r in (apr, ofm)]
+    assert after[0] <= after[1]
