@@ -21,9 +21,10 @@ TIGHT = 1e-3
 FAIR_PID = 5e-2
 
 
-def test_factory_knows_the_five_controllers():
-    """CONTROLLERS registers exactly the five controllers of the paper's comparison."""
-    assert set(ALL) == {"aprmpc", "mpc", "pid", "pid-fair", "ctc"}
+def test_factory_knows_the_six_controllers():
+    """CONTROLLERS registers the five controllers of the paper's comparison and the
+    offset-free MPC (the fair baseline of the adaptive part)."""
+    assert set(ALL) == {"aprmpc", "mpc", "ofmpc", "pid", "pid-fair", "ctc"}
 
 
 @pytest.mark.parametrize("name", ALL)

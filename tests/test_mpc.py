@@ -70,7 +70,8 @@ def test_constructor_leaves_the_callers_settings_alone(three_link, ref):
 def test_baselines_switch_off_what_they_lack(three_link, ref):
     """The MPC baseline has no estimator, no tube and no projection; the offset-free MPC
     adds the bias estimate alone; APRMPC has all three."""
-    mpc, ofm, apr = LinearMPC(three_link, ref), OffsetFreeMPC(three_link, ref), APRMPC(three_link, ref)
+    mpc, ofm = LinearMPC(three_link, ref), OffsetFreeMPC(three_link, ref)
+    apr = APRMPC(three_link, ref)
     assert mpc.inertial is None and mpc.tube is None and mpc.ref_internal is mpc.reference
     assert not np.any(mpc.hx)
     assert ofm.inertial is not None and ofm.inertial.block is None and ofm.tube is None

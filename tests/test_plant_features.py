@@ -363,13 +363,15 @@ def test_stiff_friction_gets_a_smaller_substep_and_stays_accurate(three_link):
 
 
 def test_light_arm_with_coulomb_friction_is_refused_with_the_reason():
-    """SO-100's smoothed Coulomb friction would need a substep below 10 µs: the plant
-    refuses at construction, naming the friction, the joint and what to change."""
+    """A torque-sized Coulomb friction on SO-100's light links (the first version's
+    `disturbed` scenario, 0.21 N·m smoothed over 0.01 rad/s) would need a substep below
+    10 µs: the plant refuses at construction, naming the friction, the joint and what to
+    change; with a wider smoothing it runs."""
     so100 = aprmpc.load_robot("so100")
-    cfg = aprmpc.make_scenario("disturbed", so100).config
+    cfg = aprmpc.PlantConfig(coulomb=3.0 * 35.0 / 500.0, viscous=2.0 * 35.0 / 500.0)
     with pytest.raises(StiffPlantError, match=r"friction.*coulomb_eps"):
         Plant(so100, cfg)
-    wide = aprmpc.make_scenario("disturbed", so100).config
+    wide = aprmpc.PlantConfig(coulomb=3.0 * 35.0 / 500.0, viscous=2.0 * 35.0 / 500.0)
     wide.coulomb_eps = 5.0
     plant = Plant(so100, wide)
     plant.reset(np.concatenate([so100.q_home, np.zeros(so100.nv)]))

@@ -32,8 +32,9 @@ def _random_torques(robot, scenario, n=400):
 
 
 def test_scenario_names():
-    """The scenarios are nominal, peer_task and disturbed, each built under its name."""
-    assert SCENARIOS == ("nominal", "peer_task", "disturbed")
+    """The scenarios are the paper's three and the three parametric changes."""
+    assert SCENARIOS == ("nominal", "peer_task", "disturbed", "payload_pickup",
+                         "payload_release", "mass_error")
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -133,16 +134,48 @@ def test_disturbance_bound_holds_on_the_plant(three_link):
         assert np.all(np.abs(plant.last_disturbance) <= bound)
 
 
-def test_other_arms_get_the_pattern_scaled_to_their_limits(ur5):
-    """On the UR5 the sinusoid pattern repeats over the six joints and every amplitude
-    is scaled by tau_max / 500; the last joint's link is the heavier one."""
+def test_other_arms_get_the_pattern_sized_by_their_inertia(ur5):
+    """On the UR5 the sinusoid pattern repeats over the six joints and every torque is
+    the arm's M_ii times the acceleration the same term causes on the paper's arm (so the
+    scenario is as hard for a light arm as for a heavy one); the last link is heavier."""
     c = make_scenario("peer_task", ur5).config
-    scale = ur5.tau_max / 500.0
-    np.testing.assert_allclose(c.disturbance.amplitude, np.tile([5.0, 10.0, 5.0], 2) * scale)
+    Mii = np.diag(ur5.mass_matrix(ur5.q_home))
+    paper = np.tile([59.65, 59.625, 10.0 / 3.0], 2)
+    np.testing.assert_allclose(c.disturbance.amplitude, np.tile([5.0, 10.0, 5.0], 2) * Mii / paper)
     np.testing.assert_allclose(c.disturbance.frequency, np.tile([2.0, 3.0, 4.0], 2))
     np.testing.assert_allclose(c.disturbance.phase, np.tile([0.0, 1.0, 2.0], 2))
-    np.testing.assert_allclose(c.torque_noise, 2.0 * scale)
+    np.testing.assert_allclose(c.torque_noise, 2.0 * Mii / paper)
     assert c.mass_scale == {ur5.model.njoints - 1: 1.2}
+    d = make_scenario("disturbed", ur5).config
+    np.testing.assert_allclose(d.viscous, 2.0 * Mii / paper)
+    np.testing.assert_allclose(d.coulomb, 3.0 * Mii / paper)
+
+
+def test_paper_arm_mass_matrix_is_the_one_the_sizing_uses(three_link):
+    """The sizing's reference inertias are the paper's arm's M_ii at q = 0."""
+    np.testing.assert_allclose(np.diag(three_link.mass_matrix(np.zeros(3))),
+                               [59.65, 59.625, 10.0 / 3.0], rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["payload_pickup", "payload_release"])
+def test_payload_scenarios_carry_the_payload_and_its_timing(three_link, ur5, name):
+    """The payload scenarios attach 3 kg on the paper's arm (13 % of its mass on others),
+    picked up at 3 s or released at 5 s, with small measurement noise."""
+    c = make_scenario(name, three_link).config
+    assert c.payload_mass == pytest.approx(3.0)
+    assert (c.payload_pickup, c.payload_release) == ((3.0, None) if name == "payload_pickup"
+                                                     else (None, 5.0))
+    assert c.noise_q > 0 and c.noise_v > 0
+    total = sum(ur5.model.inertias[j].mass for j in range(1, ur5.model.njoints))
+    assert make_scenario(name, ur5).config.payload_mass == pytest.approx(3.0 * total / 23.0)
+
+
+def test_mass_error_scales_the_second_link(three_link):
+    """mass_error makes link 2's mass and inertia 1.5 times the model's."""
+    c = make_scenario("mass_error", three_link).config
+    assert c.mass_scale == {2: 1.5}
+    plant = aprmpc.Plant(three_link, c)
+    assert plant.model.inertias[2].mass == pytest.approx(1.5 * three_link.model.inertias[2].mass)
 
 
 def test_scale_and_mass_factor_options(three_link):

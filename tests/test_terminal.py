@@ -77,7 +77,7 @@ def test_terminal_set_is_admissible_along_the_reference(controller):
     made for and the tube's torque tightening, inside the torque limits."""
     ctrl = controller
     tab = ctrl.table
-    n, Np = ctrl.nv, ctrl.Np
+    Np = ctrl.Np
     verts = _vertices(ctrl)
     lo, hi = ctrl.x_lo + ctrl.hx[Np], ctrl.x_hi - ctrl.hx[Np]
     for _, r in _entries(ctrl, np.linspace(0.0, 9.0, 40)):
@@ -125,7 +125,7 @@ def test_impossible_terminal_set_names_the_joint():
     g = InertiaShapedGain(2, TS)
     c = np.full(4, 1.0)
     KV = np.ones((1, 2, 4))
-    with pytest.raises(InfeasibleSettings, match="joint .*w_bound"):
+    with pytest.raises(InfeasibleSettings, match=r"joint .*w_bound"):
         terminal_set(g, c, np.zeros(4), np.zeros((4, 4)), np.full(4, 0.01), KV,
                      np.full((1, 2), 1.0))
 
