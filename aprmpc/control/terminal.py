@@ -24,7 +24,8 @@ is made admissible for; a step with a larger bias estimate does not enforce it).
 :func:`terminal_set` takes the largest admissible invariant ``β`` (two small LPs) and
 raises, naming the joint and the setting to change, when there is none.
 
-**Terminal weight.** ``H = γ H₀`` with ``H₀ = Āᵀ H₀ Ā + Q + K̄ᵀ R K̄`` and the smallest ``γ ≥ 1``
+**Terminal weight.** ``H = γ H₀`` with ``H₀ = ρ^{-2} Āᵀ H₀ Ā + Q + K̄ᵀ R K̄`` (``ρ`` halfway
+between the slowest pole and 1) and the smallest ``γ ≥ 1``
 such that ``(A_m + B_m K_m)ᵀ H (A_m + B_m K_m) − H + Q + K_mᵀ R K_m ⪯ 0`` at every checked
 reference point (A2 with the terminal law of the candidate). :func:`lqr` (the DARE at one
 point) is kept for the option ``terminal_weight="lqr"``.
@@ -68,7 +69,11 @@ def ancillary_terminal_weight(gain: InertiaShapedGain, Q: np.ndarray, R: np.ndar
         Gains and closed loops ``A_m + B_m K_m`` at the checked reference points.
     """
     K0 = K_samples[0]
-    H0 = scipy.linalg.solve_discrete_lyapunov(gain.A_bar.T, Q + K0.T @ R @ K0)
+    # the Lyapunov equation of Ā/ρ with ρ between max|λ| and 1 leaves a decrease of
+    # (1 − ρ²) H₀ beyond the stage cost, which the true loops' small deviations from Ā
+    # cannot eat up whatever the scale of R (with ρ = 1 they did, for large R)
+    rho = 0.5 * (1.0 + float(np.max(np.abs(gain.poles))))
+    H0 = scipy.linalg.solve_discrete_lyapunov(gain.A_bar.T / rho, Q + K0.T @ R @ K0)
     H0 = 0.5 * (H0 + H0.T)
     gamma = 1.0
     for K, AK in zip(K_samples, AK_samples, strict=True):

@@ -1,0 +1,186 @@
+"""The accuracy–smoothness frontier: tail RMSE against IAFV for every controller.
+
+Each controller's one smoothness knob is its closed-loop bandwidth ``ω`` [rad/s], swept
+over the same values for all of them:
+
+========= ==============================================================================
+aprmpc    ``r_weight = q_weight / ω⁴`` (the LQ bandwidth of a double integrator with the
+          MPC's position weight) and ``bias_bandwidth = ω``
+ofmpc     the same (offset-free MPC: the bias estimate alone)
+mpc       ``r_weight = q_weight / ω⁴``
+ctc       ``Kp = ω²``, ``Kd = 2ω`` (critically damped)
+pid-fair  ``bandwidth = ω`` (triple pole at −ω)
+========= ==============================================================================
+
+(the paper's PID has fixed gains and is unstable on this arm). Every run is 10 s on the
+paper's arm from rest; the tail is the second half, and both metrics are taken over it —
+RMSE of the true joint positions [rad] and IAFV = Σ|Δu| [N·m] — so the start-up transient
+(the same for every controller: at rest behind a moving reference) does not dominate the
+smoothness. The whole-run IAFV is in the table too. For every point of every other
+controller the script looks for an APRMPC point no worse in both (dominance) and prints
+the verdict.
+
+    python benchmarks/frontier.py                 # disturbed and payload_pickup, ~10 min
+    python benchmarks/frontier.py --quick         # 4 bandwidths, 4 s runs
+
+Writes ``docs/FRONTIER.md``, ``docs/figures/frontier_<scenario>.png`` and
+``benchmarks/results/frontier.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTROLLERS = ("aprmpc", "ofmpc", "mpc", "ctc", "pid-fair")
+BANDWIDTHS = (1.0, 1.5, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0, 30.0, 50.0)
+SCENARIOS = ("disturbed", "payload_pickup")
+Q_WEIGHT = 1e4
+
+
+def knob(controller: str, w: float) -> dict:
+    """The controller's options at bandwidth ``w`` [rad/s]."""
+    if controller in ("aprmpc", "ofmpc"):
+        return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": w}
+    if controller == "mpc":
+        return {"r_weight": Q_WEIGHT / w**4}
+    if controller == "ctc":
+        return {"kp": w * w, "kd": 2.0 * w}
+    if controller == "pid-fair":
+        return {"bandwidth": w}
+    raise ValueError(f"no smoothness knob for controller {controller!r}")
+
+
+def run_one(spec: dict) -> dict:
+    """One run of the sweep (importable for the engine)."""
+    import logging
+
+    import aprmpc
+
+    logging.getLogger("aprmpc").setLevel(logging.ERROR)
+    robot = aprmpc.load_robot("three_link")
+    ref = aprmpc.default_reference(robot)
+    row = dict(spec)
+    try:
+        ctrl = aprmpc.make_controller(spec["controller"], robot, ref, 0.01,
+                                      **knob(spec["controller"], spec["w"]))
+    except aprmpc.AprmpcError as exc:
+        row.update(status="refused", error=str(exc))
+        return row
+    plant = aprmpc.Plant(robot, aprmpc.make_scenario(spec["scenario"], robot, seed=0).config)
+    rec = aprmpc.run(ctrl, plant, spec["duration"])
+    m = rec.meta["metrics"]
+    row.update(status=rec.meta["status"], rmse_tail=m["rmse_tail"], iafv_tail=m["iafv_tail"],
+               iafv=m["iafv"], rmse=m["rmse"])
+    return row
+
+
+def dominance(rows: list[dict]) -> list[dict]:
+    """Points of other controllers with no APRMPC point at least as good in both."""
+    apr = [(r["rmse_tail"], r["iafv_tail"]) for r in rows
+           if r["controller"] == "aprmpc" and r["status"] == "complete"]
+    out = []
+    for r in rows:
+        if r["controller"] == "aprmpc" or r["status"] != "complete":
+            continue
+        if not any(a <= r["rmse_tail"] and b <= r["iafv_tail"] for a, b in apr):
+            out.append(r)
+    return out
+
+
+def _plot(rows: list[dict], scenario: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    for c in CONTROLLERS:
+        pts = sorted((r["iafv_tail"], r["rmse_tail"], r["w"]) for r in rows
+                     if r["controller"] == c and r["status"] == "complete")
+        if not pts:
+            continue
+        x, y, _ = zip(*pts, strict=True)
+        ax.plot(x, y, "o-", label=c, lw=2.2 if c == "aprmpc" else 1.2, ms=4)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("IAFV over the tail [N·m]")
+    ax.set_ylabel("tail RMSE [rad]")
+    ax.set_title(f"accuracy–smoothness frontier · three_link · {scenario}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="4 bandwidths, 4 s runs")
+    p.add_argument("--workers", type=int, default=None)
+    args = p.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    from aprmpc.campaign.engine import map_runs
+    from aprmpc.system_info import machine
+
+    ws, duration = BANDWIDTHS, 10.0
+    doc = ROOT / "docs" / "FRONTIER.md"
+    fig_dir = ROOT / "docs" / "figures"
+    js = ROOT / "benchmarks" / "results" / "frontier.json"
+    if args.quick:
+        ws, duration = (2.0, 5.0, 12.0, 30.0), 4.0
+        doc = ROOT / "benchmarks" / "results" / "tmp_frontier_quick.md"
+        fig_dir = ROOT / "benchmarks" / "results"
+        js = ROOT / "benchmarks" / "results" / "tmp_frontier_quick.json"
+    specs = {f"{sc}-{c}-{w:g}": {"scenario": sc, "controller": c, "w": w, "duration": duration}
+             for sc in SCENARIOS for c in CONTROLLERS for w in ws}
+    rows = list(map_runs(run_one, specs, workers=args.workers, schema=None,
+                         desc="frontier").values())
+    info = machine()
+    parts = [f"# Accuracy–smoothness frontier\n\nGenerated by `python benchmarks/frontier.py` "
+             f"on {info.get('date', '')} ({info.get('cpu', '')}). The paper's arm, {duration:g} s "
+             "from rest; each controller swept over its closed-loop bandwidth ω (the knob of "
+             "`benchmarks/frontier.py`'s docstring); tail = second half; both metrics over the "
+             "tail.\n"]
+    verdict = 0
+    for sc in SCENARIOS:
+        sub = sorted((r for r in rows if r["scenario"] == sc),
+                     key=lambda r: (CONTROLLERS.index(r["controller"]), r["w"]))
+        name = f"frontier_{sc}.png"
+        _plot(sub, sc, fig_dir / name)
+        bad = dominance(sub)
+        verdict += len(bad)
+        rel = Path("figures") / name if not args.quick else Path(name)
+        parts.append(f"\n## {sc}\n\n![frontier {sc}]({rel.as_posix()})\n")
+        parts.append("| controller | ω [rad/s] | tail RMSE [rad] | tail IAFV [N·m] | "
+                     "whole-run IAFV [N·m] |\n|---|---|---|---|---|")
+        for r in sub:
+            if r["status"] != "complete":
+                parts.append(f"| {r['controller']} | {r['w']:g} | {r['status']} | | |")
+                continue
+            parts.append(f"| {r['controller']} | {r['w']:g} | {r['rmse_tail']:.3e} | "
+                         f"{r['iafv_tail']:.0f} | {r['iafv']:.0f} |")
+        if bad:
+            parts.append("\n**Not dominated by APRMPC** (no APRMPC point at most as large in "
+                         "both):\n")
+            parts += [f"- {r['controller']} at ω = {r['w']:g}: {r['rmse_tail']:.3e} rad, "
+                      f"{r['iafv_tail']:.0f} N·m" for r in bad]
+        else:
+            parts.append("\nEvery point of every other controller is dominated by an APRMPC "
+                         "point (no worse in both).")
+    text = "\n".join(parts) + "\n"
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(text)
+    js.parent.mkdir(parents=True, exist_ok=True)
+    js.write_text(json.dumps({"machine": info, "rows": rows}, indent=1, default=str))
+    print(text)
+    return 0 if verdict == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
