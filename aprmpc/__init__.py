@@ -30,13 +30,15 @@ from .model.reference import (
     default_reference,
 )
 from .model.robot import KNOWN_ROBOTS, RobotModel, load_robot
-from .records.record import RunRecord, load_record, save_record
+from .records.reader import StoredRecord, load_record, open_record
+from .records.record import RunRecord
+from .records.writer import RecordWriter, save_record
 from .sim.metrics import iafv, max_abs_error, rmse, rmse_per_joint
 from .sim.plant import Plant, PlantConfig
-from .sim.runner import run
+from .sim.runner import run, run_streamed
 from .sim.scenarios import SCENARIOS, Scenario, make_scenario
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "APRMPC",
@@ -60,6 +62,7 @@ __all__ = [
     "Plant",
     "PlantConfig",
     "RecordError",
+    "RecordWriter",
     "Reference",
     "RobotFileError",
     "RobotModel",
@@ -68,6 +71,7 @@ __all__ = [
     "RunRecord",
     "Scenario",
     "StepInfo",
+    "StoredRecord",
     "UnsupportedRobot",
     "ZOHDiscretizer",
     "__version__",
@@ -80,9 +84,11 @@ __all__ = [
     "load_robot",
     "make_controller",
     "make_scenario",
+    "open_record",
     "max_abs_error",
     "rmse",
     "rmse_per_joint",
     "run",
+    "run_streamed",
     "save_record",
 ]

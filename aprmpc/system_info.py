@@ -46,3 +46,43 @@ def machine() -> dict:
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "python": platform.python_version(),
     }
+
+
+def git_info(path: str | Path | None = None) -> dict | None:
+    """The git commit of the aprmpc source that is running, or None outside a checkout.
+
+    Returns ``{"commit": sha, "dirty": bool}`` when ``path`` (default: the aprmpc
+    package folder) is tracked in a git work tree whose files are the ones imported, and
+    None otherwise (a wheel install, no git, a package copied elsewhere).
+    """
+    import subprocess
+
+    pkg = Path(path) if path is not None else Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", "-C", str(pkg), *args], capture_output=True,
+                                 text=True, timeout=10, stdin=subprocess.DEVNULL)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    top = git("rev-parse", "--show-toplevel")
+    if not top or git("ls-files", "--error-unmatch", "__init__.py") is None:
+        return None  # not a checkout, or the package is not a tracked folder of it
+    commit = git("rev-parse", "HEAD")
+    if not commit:
+        return None
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": bool(status)}
+
+
+def available_memory() -> int | None:
+    """Memory available to a new allocation [bytes] (MemAvailable), None if unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None

@@ -11,6 +11,7 @@ from _factories import TS, closed_loop, run_plant
 
 import aprmpc
 from aprmpc.records.record import ARRAY_FIELDS
+from aprmpc.records.writer import RESERVED_META
 from aprmpc.sim import metrics
 from aprmpc.sim.runner import constraint_violations, input_limit_hits, record_metrics, run
 
@@ -231,7 +232,10 @@ def test_record_saves_and_loads(three_link, tmp_path):
     back = aprmpc.load_record(path)
     for name, arr in rec.arrays().items():
         np.testing.assert_array_equal(getattr(back, name), arr, err_msg=name)
-    meta = {k: v for k, v in back.meta.items() if k not in ("format", "format_version")}
+    assert back.extras.keys() == rec.extras.keys() == {"estimate_bias", "estimate_theta_norm"}
+    for name, arr in rec.extras.items():
+        np.testing.assert_array_equal(back.extras[name], arr, err_msg=name)
+    meta = {k: v for k, v in back.meta.items() if k not in RESERVED_META}
     assert meta == json.loads(json.dumps(rec.meta, default=_plain))
     assert back.meta["metrics"]["rmse_tail"] == rec.meta["metrics"]["rmse_tail"]
 

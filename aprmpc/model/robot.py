@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from ..exceptions import RobotFileError, RobotNotFound, UnsupportedRobot
 
 logger = logging.getLogger(__name__)
 
-ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
+ROBOTS_DIR = Path(str(resources.files("aprmpc.robots")))  # robots/ installed as package data
 THREE_LINK_URDF = ROBOTS_DIR / "three_link_arm.urdf"
 
 

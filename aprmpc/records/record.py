@@ -1,34 +1,26 @@
-"""Run records: everything a closed-loop run produced, saved and loaded atomically.
+"""The run record: everything a closed-loop run produced, as arrays sampled at ``t[k]``.
 
-A record on disk is one ``.npz`` file (the arrays, plus the metadata as embedded JSON) and
-a human-readable copy of the metadata beside it (same stem, ``.json``). Both files are
-written to a temporary name in the same folder and renamed into place, so an interrupted
-save never leaves a half-written record.
+:class:`RunRecord` is the in-memory form. On disk a record is a folder of chunks written
+while the run goes (:mod:`aprmpc.records.writer`, :mod:`aprmpc.records.reader`,
+layout in :mod:`aprmpc.records.format`).
 """
 
 from __future__ import annotations
 
-import io
-import json
-import os
-import tempfile
-import zipfile
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 
 import numpy as np
 
-from ..exceptions import RecordError
+from .atomic import atomic_write as _atomic_write  # noqa: F401  (kept for older imports)
+from .format import EXTRA_PREFIX
 
-FORMAT = "aprmpc-run"
-FORMAT_VERSION = 1
-
+#: arrays every record holds, shape (N, ...)
 ARRAY_FIELDS = (
     "t", "x", "x_true", "u", "u_applied", "q_ref", "v_ref", "a_ref", "disturbance",
     "step_time", "qp_status", "qp_iter", "fallback", "pred_error", "pred_error_nominal",
 )
-#: arrays a record may hold (None when the controller has no such state)
-OPTIONAL_FIELDS = ("u_demand", "estimate_bias", "estimate_theta_norm", "predicted")
+#: arrays a record may hold (None when the run did not produce them)
+OPTIONAL_FIELDS = ("u_demand", "predicted")
 
 
 @dataclass
@@ -65,15 +57,15 @@ class RunRecord:
         the controller has no prediction model).
     u_demand : ndarray, shape (N, nu), optional
         Torque the control law demanded before clipping to the limits [N·m].
-    estimate_bias : ndarray, shape (N, nx), optional
-        The estimator's bias ``d̂`` after the update at ``t[k]`` (adaptive MPC only).
-    estimate_theta_norm : ndarray, shape (N,), optional
-        ``‖Θ̂ − Θ₀‖_F`` of the scaled ``[ΔA ΔB]`` estimate after the update at ``t[k]``.
     predicted : ndarray, shape (N, Np, nx), optional
         The MPC's predicted states ``x(k+j|k)``, ``j = 1..Np`` (NaN where the step fell back);
         recorded when ``run(..., record_predictions=True)``.
+    extras : dict of str to ndarray, shape (N, ...)
+        The controller's own logged fields (its ``log_fields()``, one fixed-shape array
+        per step), e.g. an adaptive MPC's ``estimate_bias`` (N, nx) and
+        ``estimate_theta_norm`` (N,).
     meta : dict
-        Robot, controller settings, scenario, seed, versions, metrics, status.
+        Robot, configuration, versions, git commit, metrics, status.
     """
 
     t: np.ndarray
@@ -93,9 +85,8 @@ class RunRecord:
     pred_error_nominal: np.ndarray
     meta: dict = field(default_factory=dict)
     u_demand: np.ndarray | None = None
-    estimate_bias: np.ndarray | None = None
-    estimate_theta_norm: np.ndarray | None = None
     predicted: np.ndarray | None = None
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def nq(self) -> int:
@@ -120,90 +111,32 @@ class RunRecord:
     def __len__(self) -> int:
         return len(self.t)
 
+    @property
+    def estimate_bias(self) -> np.ndarray | None:
+        """``extras["estimate_bias"]`` (the field's name in format version 1), or None."""
+        return self.extras.get("estimate_bias")
+
+    @property
+    def estimate_theta_norm(self) -> np.ndarray | None:
+        """``extras["estimate_theta_norm"]`` (the field's name in format version 1), or None."""
+        return self.extras.get("estimate_theta_norm")
+
     def arrays(self) -> dict[str, np.ndarray]:
-        """The array fields by name."""
+        """The core and optional array fields by name (without :attr:`extras`)."""
         return {f.name: getattr(self, f.name) for f in fields(self)
-                if f.name != "meta" and getattr(self, f.name) is not None}
+                if f.name not in ("meta", "extras") and getattr(self, f.name) is not None}
 
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every array as stored on disk: :meth:`arrays` plus ``extra/<name>`` per extra."""
+        return {**self.arrays(), **{EXTRA_PREFIX + k: v for k, v in self.extras.items()}}
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file normal permissions
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    return repr(obj)
-
-
-def save_record(record: RunRecord, path: str | Path) -> Path:
-    """Write ``record`` to ``path`` (``.npz`` added if missing) and its metadata to the
-    ``.json`` beside it, each atomically. Returns the ``.npz`` path."""
-    path = Path(path)
-    if path.suffix != ".npz":
-        path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, **record.meta}
-    meta_json = json.dumps(meta, default=_json_default, indent=2, sort_keys=True)
-    arrays = record.arrays()
-    arrays["_meta"] = np.frombuffer(meta_json.encode(), dtype=np.uint8)
-
-    def write_npz(fh):
-        buf = io.BytesIO()
-        np.savez_compressed(buf, **arrays)
-        fh.write(buf.getvalue())
-
-    _atomic_write(path, write_npz)
-    _atomic_write(path.with_suffix(".json"), lambda fh: fh.write(meta_json.encode()))
-    return path
-
-
-def load_record(path: str | Path) -> RunRecord:
-    """Read a record written by :func:`save_record`.
-
-    Raises
-    ------
-    RecordError
-        The file is missing, truncated or damaged, or of another format version.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise RecordError(f"run record not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-        raise RecordError(f"run record {path} is damaged or truncated: {exc}") from exc
-    if "_meta" not in data:
-        raise RecordError(f"{path} is not an aprmpc run record (no metadata)")
-    try:
-        meta = json.loads(data.pop("_meta").tobytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RecordError(f"run record {path} has damaged metadata: {exc}") from exc
-    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-        raise RecordError(
-            f"{path} has format {meta.get('format')!r} version {meta.get('format_version')!r}; "
-            f"this aprmpc reads {FORMAT!r} version {FORMAT_VERSION}"
-        )
-    missing = [k for k in ARRAY_FIELDS if k not in data]
-    if missing:
-        raise RecordError(f"run record {path} lacks arrays {missing}")
-    optional = {k: data[k] for k in OPTIONAL_FIELDS if k in data}
-    return RunRecord(**{k: data[k] for k in ARRAY_FIELDS}, meta=meta, **optional)
+    @classmethod
+    def concatenate(cls, parts: list[dict[str, np.ndarray]], meta: dict) -> RunRecord:
+        """A record from consecutive chunks of :meth:`columns`; ``parts`` is not empty."""
+        first = parts[0]
+        cat = {k: (np.concatenate([p[k] for p in parts]) if len(parts) > 1 else first[k])
+               for k in first}
+        n = len(EXTRA_PREFIX)
+        extras = {k[n:]: v for k, v in cat.items() if k.startswith(EXTRA_PREFIX)}
+        core = {k: v for k, v in cat.items() if not k.startswith(EXTRA_PREFIX)}
+        return cls(**core, meta=meta, extras=extras)
