@@ -52,3 +52,20 @@ class NonFiniteError(AprmpcError, ValueError):
 
 class RecordError(AprmpcError, ValueError):
     """A run record on disk is damaged, truncated or of another format version."""
+
+
+class ConfigError(AprmpcError, ValueError):
+    """A configuration value is unknown, of the wrong type or out of range.
+
+    Parameters
+    ----------
+    key : str
+        Dotted key of the value (``"controller.lam"``, ``"duration"``).
+    message : str
+        What is wrong and what is accepted.
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        self.message = message
+        super().__init__(f"{key}: {message}")

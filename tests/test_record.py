@@ -234,7 +234,7 @@ def test_save_replaces_a_record_and_leaves_no_temporary_files(tmp_path):
 def test_save_refuses_to_replace_a_folder_that_is_not_a_record(tmp_path):
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "thesis.tex").write_text("precious")
-    with pytest.raises(RecordError, match="thesis.tex"):
+    with pytest.raises(RecordError, match=r"thesis\.tex"):
         save_record(make_record(n=5), tmp_path / "mine")
     assert (tmp_path / "mine" / "thesis.tex").read_text() == "precious"
     with pytest.raises(RecordError, match="mine"):

@@ -78,7 +78,7 @@ def record(arm):
 
 # --------------------------------------------------------------------------- no browser
 def test_scene_and_static_page_are_self_contained(arm, record, tmp_path):
-    from aprmpc.viz.viewer import Replay
+    from aprmpc.viz.replay import Replay
 
     replay = Replay(arm, record, labels=[LABEL])
     html = replay.static_html()
@@ -95,7 +95,7 @@ def test_scene_and_static_page_are_self_contained(arm, record, tmp_path):
 
 
 def test_replay_options_and_validation(arm, record):
-    from aprmpc.viz.viewer import Replay
+    from aprmpc.viz.replay import Replay
 
     assert Replay(arm, record).duration == pytest.approx(1.99)
     assert Replay(arm, record, speed=2.0).duration == pytest.approx(0.995)
@@ -119,7 +119,8 @@ def test_replay_options_and_validation(arm, record):
 def test_multi_material_collada_is_split():
     """meshcat drops the parts of multi-material .dae meshes (the UR5's): each such
     geometry is split into one geometry per material."""
-    from aprmpc.viz.viewer import _COLLADA_NS, _split_multi_material_dae
+    from aprmpc.viz.geometry import COLLADA_NS as _COLLADA_NS
+    from aprmpc.viz.geometry import split_multi_material_dae as _split_multi_material_dae
 
     ur5 = aprmpc.load_robot("ur5")
     dae = Path(ur5.visual_model.geometryObjects[1].meshPath)  # shoulder.dae
@@ -296,7 +297,7 @@ def check_robot_and_paths_drawn(page, tmp_path: Path, tag: str) -> None:
 @pytest.mark.browser
 @needs_chromium
 def test_static_page_draws_and_animates_the_arm(arm, record, tmp_path, page):
-    from aprmpc.viz.viewer import Replay
+    from aprmpc.viz.replay import Replay
 
     html = Replay(arm, record, labels=[LABEL]).write_html(tmp_path / "page.html")
     page.goto(html.resolve().as_uri())
@@ -368,7 +369,7 @@ def _children_of_this_process() -> list[tuple[int, str]]:
 @pytest.mark.browser
 @needs_chromium
 def test_live_server_serves_scene_on_loopback_and_shuts_down(arm, record, tmp_path, page):
-    from aprmpc.viz.viewer import Replay
+    from aprmpc.viz.replay import Replay
 
     replay = Replay(arm, record, labels=[LABEL])
     try:
@@ -412,7 +413,7 @@ def test_serve_close_without_browser_leaves_nothing(arm, record):
         "import sys, aprmpc, numpy as np\n"
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "from test_replay import make_record\n"
-        "from aprmpc.viz.viewer import Replay\n"
+        "from aprmpc.viz.replay import Replay\n"
         "arm = aprmpc.load_robot('three_link')\n"
         "r = Replay(arm, make_record(arm))\n"
         "r.serve()\n"

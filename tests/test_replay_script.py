@@ -1,4 +1,5 @@
-"""scripts/replay.py end to end: files out, one-line errors, clean Ctrl-C of the server."""
+"""scripts/replay.py (= aprmpc replay) end to end: files out, one-line errors with exit code
+2 for bad input, clean Ctrl-C of the server."""
 
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ def run_script(*args, timeout=180) -> subprocess.CompletedProcess:
 
 
 def assert_one_line_error(res: subprocess.CompletedProcess, *needles: str) -> None:
-    assert res.returncode != 0
+    assert res.returncode == 2, (res.returncode, res.stderr)
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, res.stderr
     assert "Traceback" not in res.stderr
@@ -57,7 +58,11 @@ def assert_one_line_error(res: subprocess.CompletedProcess, *needles: str) -> No
 
 @pytest.fixture
 def saved(tmp_path) -> Path:
-    return save_record(make_record(), tmp_path / "run.npz")
+    return save_record(make_record(), tmp_path / "run")
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
 
 
 def test_html_and_plot_are_written(saved, tmp_path):
@@ -71,8 +76,8 @@ def test_html_and_plot_are_written(saved, tmp_path):
 
 
 def test_compare_writes_both_runs(tmp_path):
-    a = save_record(make_record(controller="mpc"), tmp_path / "a.npz")
-    b = save_record(make_record(controller="rampc"), tmp_path / "b.npz")
+    a = save_record(make_record(controller="mpc"), tmp_path / "a")
+    b = save_record(make_record(controller="rampc"), tmp_path / "b")
     html, png = tmp_path / "cmp.html", tmp_path / "cmp.png"
     res = run_script(a, "--compare", b, "--html", html, "--plot", png)
     assert res.returncode == 0, res.stderr
@@ -88,12 +93,29 @@ def test_no_serve_only_checks_the_record(saved):
 
 
 def test_damaged_record_exits_with_one_line(saved, tmp_path):
-    size = saved.stat().st_size
-    with open(saved, "r+b") as fh:
-        fh.truncate(size // 2)
+    chunk = saved / "chunk-000000.npz"
+    with open(chunk, "r+b") as fh:
+        fh.truncate(chunk.stat().st_size // 2)
     res = run_script(saved, "--html", tmp_path / "x.html")
-    assert_one_line_error(res, "run.npz")
+    assert_one_line_error(res, str(chunk))
     assert not (tmp_path / "x.html").exists()
+
+
+def test_version_1_record_file_still_replays(tmp_path):
+    """A single-file record of aprmpc 0.1 (format version 1) is still read."""
+    import io
+    import json
+
+    rec = make_record()
+    meta = {"format": "aprmpc-run", "format_version": 1, **rec.meta}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **rec.arrays(),
+                        _meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+    old = tmp_path / "old.npz"
+    old.write_bytes(buf.getvalue())
+    res = run_script(old, "--plot", tmp_path / "old.png")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "old.png").read_bytes()[:8] == PNG_SIGNATURE
 
 
 def test_missing_record_exits_with_one_line(tmp_path):
@@ -102,7 +124,7 @@ def test_missing_record_exits_with_one_line(tmp_path):
 
 
 def test_unknown_robot_exits_with_one_line(tmp_path):
-    path = save_record(make_record(robot="no_such_robot"), tmp_path / "r.npz")
+    path = save_record(make_record(robot="no_such_robot"), tmp_path / "r")
     res = run_script(path, "--html", tmp_path / "x.html")
     assert_one_line_error(res, "no_such_robot")
 
@@ -110,7 +132,7 @@ def test_unknown_robot_exits_with_one_line(tmp_path):
 def test_help_uses_module_docstring():
     res = run_script("--help")
     assert res.returncode == 0
-    assert "Replay a saved run record" in res.stdout and "--compare" in res.stdout
+    assert "Replay saved run records" in res.stdout and "--compare" in res.stdout
 
 
 def _server_children(parent: int) -> set[int]:
@@ -165,9 +187,9 @@ def test_live_server_stops_on_ctrl_c(saved):
 
 
 def test_saved_record_is_untouched_by_the_script(saved, tmp_path):
-    before = saved.read_bytes()
+    before = _files(saved)
     res = run_script(saved, "--html", tmp_path / "p.html")
     assert res.returncode == 0, res.stderr
-    assert saved.read_bytes() == before
+    assert _files(saved) == before
     assert load_record(saved).meta["controller"] == "test"
     assert not os.path.exists(tmp_path / "p.html.tmp")

@@ -1,5 +1,5 @@
-"""scripts/track.py end to end: the summary JSON against the saved record, the plot, and
-one-line errors for bad options."""
+"""scripts/track.py (the wrapper of aprmpc track) end to end: the summary JSON against the
+saved record, the plot, and one-line errors with exit code 2 for bad options."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def summary_and_record(good):
     """The summary JSON and the run record loaded from the --out folder."""
     res, out, js, _ = good
     assert res.returncode == 0, res.stderr
-    records = sorted(out.glob("*.npz"))
+    records = sorted(p.parent for p in out.glob("*/meta.json"))
     assert len(records) == 1, records
     return json.loads(js.read_text()), aprmpc.load_record(records[0])
 
@@ -131,14 +131,14 @@ def bad_runs(tmp_path_factory):
 
 @pytest.mark.parametrize("case", list(BAD_OPTIONS))
 def test_bad_option_is_refused_with_its_reason(bad_runs, case):
-    """A bad option exits non-zero, its last stderr line "track.py: error: ..." names the
+    """A bad option exits with 2, its last stderr line "aprmpc track: error: ..." names the
     culprit, there is no traceback and no run record is written."""
     res, out = bad_runs[case]
     needle = BAD_OPTIONS[case][1]
-    assert res.returncode != 0
+    assert res.returncode == 2, res.stderr
     assert "Traceback" not in res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert lines and lines[-1].startswith("track.py: error:") and needle in lines[-1]
+    assert lines and lines[-1].startswith("aprmpc track: error:") and needle in lines[-1]
     assert not out.exists() or not any(out.iterdir())
 
 

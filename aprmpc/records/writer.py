@@ -26,8 +26,8 @@ from .format import (
 )
 from .record import RunRecord
 
-__all__ = ["DEFAULT_CHUNK_SAMPLES", "RESERVED_META", "RecordWriter", "record_path",
-           "save_record"]
+__all__ = ["DEFAULT_CHUNK_SAMPLES", "RESERVED_META", "RecordWriter", "check_replaceable",
+           "record_path", "save_record"]
 
 #: samples per chunk by default: 5 s at Ts = 10 ms, about 0.2 MB on the paper's arm
 DEFAULT_CHUNK_SAMPLES = 500
@@ -49,7 +49,7 @@ def _is_record_meta(path: Path) -> bool:
     return isinstance(meta, dict) and meta.get("format") == FORMAT
 
 
-def _check_replaceable(folder: Path) -> None:
+def check_replaceable(folder: Path) -> None:
     """Raise RecordError unless ``folder`` is absent, empty or a run record's folder."""
     if not folder.exists():
         return
@@ -94,7 +94,7 @@ class RecordWriter:
 
     def __init__(self, path: str | Path, meta: dict | None = None) -> None:
         self.path = record_path(path)
-        _check_replaceable(self.path)
+        check_replaceable(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
         _clear(self.path)
         self.run_id = uuid.uuid4().hex
@@ -170,7 +170,7 @@ def save_record(record: RunRecord, path: str | Path, *,
     if not (isinstance(chunk_samples, int) and chunk_samples >= 1):
         raise ValueError(f"chunk_samples must be an integer >= 1, got {chunk_samples!r}")
     path = record_path(path)
-    _check_replaceable(path)
+    check_replaceable(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
     umask = os.umask(0)

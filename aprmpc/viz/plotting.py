@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..records.record import RunRecord, _atomic_write
+from ..records.atomic import atomic_write as _atomic_write
+from ..records.record import RunRecord
 
 if TYPE_CHECKING:  # matplotlib is imported by the functions only
     from matplotlib.figure import Figure
