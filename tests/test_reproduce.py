@@ -1,16 +1,17 @@
-"""scripts/reproduce_paper.py: the --quick run's files, and markdown generated from the JSON."""
+"""scripts/reproduce_paper.py (= aprmpc reproduce): the --quick run's files, and markdown
+generated from the JSON by aprmpc.paper."""
 
 from __future__ import annotations
 
 import copy
 import csv
 import dataclasses
-import importlib.util
 import json
 import math
 import re
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -48,10 +49,13 @@ FIGURES = ("fig4", "fig4_disturbed", "fig5", "fig6", "fig7", "fig8", "fig9", "fi
 
 
 def load_script():
-    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """The reproduction's rendering functions (moved from the script into aprmpc.paper)."""
+    from aprmpc.paper import render, tables, verdicts
+
+    return types.SimpleNamespace(
+        BLOCKS=render.BLOCKS, render_blocks=render.render_blocks,
+        extract_block=render.extract_block, fill_markers=render.fill_markers,
+        build_tables=tables.build_tables, build_verdicts=verdicts.build_verdicts)
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +131,7 @@ def test_quick_run_files(quick_run):
             assert im.size[0] >= 600 and im.size[1] >= 300
             assert np.asarray(im.convert("L")).std() > 5
         assert (out / results["figures"][name]["data"]).is_file()
-    assert any((out / "records").glob("*.npz"))
+    assert any((out / "records").glob("*/meta.json"))  # run records (folders)
 
 
 def test_markdown_is_generated_from_json(quick_run, script):

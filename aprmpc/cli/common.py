@@ -80,6 +80,9 @@ def configure_logging(level: int) -> None:
         handler._aprmpc_cli = True  # type: ignore[attr-defined]
         logger.addHandler(handler)
         logger.propagate = False
+    # the commands report a run's status themselves: the runner's log only when verbose
+    logging.getLogger("aprmpc.sim.runner").setLevel(logging.NOTSET if level >= 1
+                                                    else logging.CRITICAL)
 
 
 def say(args: argparse.Namespace, *lines: str) -> None:

@@ -227,7 +227,10 @@ def compose(layers: list[Layer]) -> RunConfig:
     doc = copy.deepcopy(DEFAULTS)
     prov: dict[str, str] = {}
     for layer in layers:
-        data = _normalize(layer.data, layer.source)
+        try:
+            data = _normalize(layer.data, layer.source)
+        except ConfigError as exc:  # no provenance yet: say where the key came from
+            raise ConfigError(_layer_label(layer, exc.key), exc.message) from exc
         for comp in _NAMED:
             new = data.get(comp, {}).get("name")
             if new is not None and new != doc.get(comp, {}).get("name"):
