@@ -1,6 +1,6 @@
 """The paper's tracking task solved in one run by aprmpc and by peer libraries.
 
-The task (``shared/PAPER_NOTES.md``, "What existing libraries do on this task"): the
+The task (``docs/PAPER.md``, "The comparison task ... and what other libraries do on it"): the
 paper's three-link arm, the paper's reference (``aprmpc.PaperReference``), Ts = 0.01 s,
 horizon 10, torques within ±500 N·m, 10 s from rest at ``q_r(0)``, on the same
 ``aprmpc.Plant`` in two scenarios: ``nominal`` (plant = model) and ``peer_task``

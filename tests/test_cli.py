@@ -119,3 +119,55 @@ def test_failed_run_exits_1_and_keeps_its_record(tmp_path):
     rec = aprmpc.load_record(tmp_path / "bad")
     assert rec.meta["status"].startswith("failed") and len(rec) == 49
     assert rec.meta["metrics"]["samples"] == 49
+
+
+@pytest.mark.parametrize(("command", "args", "needle"), [
+    ("bench", ("--controllers", "pid,lqg"), "lqg"),
+    ("bench", ("--duration", "-1"), "--duration"),
+    ("bench", ("--warmup", "-2"), "--warmup"),
+    ("bench", ("--duration", "0.05", "--warmup", "10"), "--warmup"),
+    ("bench", ("--set", "controller.nope=1", "--controllers", "ctc"), "--set controller.nope"),
+    ("reproduce", ("--jobs", "0"), "--jobs"),
+    ("reproduce", ("--duration", "0.01"), "--duration"),
+    ("reproduce", ("--seed", "-1"), "--seed"),
+    ("reproduce", ("--regenerate", "--out", "nowhere"), "results.json"),
+    ("replay", ("nowhere",), "nowhere"),
+    ("replay", ("nowhere", "--speed", "0"), "--speed"),
+])
+def test_bad_options_of_the_other_commands(command, args, needle, tmp_path, capsys,
+                                           monkeypatch):
+    """bench, reproduce and replay refuse bad options with exit 2 and one line naming it."""
+    monkeypatch.chdir(tmp_path)
+    module = importlib.import_module(cli_main.COMMANDS[command][0])
+    assert module.main(list(args)) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"aprmpc {command}: error:"), lines
+    assert needle in lines[0], lines[0]
+
+
+def test_bench_reports_every_controller(tmp_path, capsys):
+    """aprmpc bench times each controller asked for and writes the JSON with the machine
+    header (the numbers themselves are the machine's, not checked here)."""
+    import json
+
+    from aprmpc.cli import bench
+
+    out = tmp_path / "bench.json"
+    assert bench.main(["--controllers", "ctc,pid", "--duration", "0.3", "--json",
+                       str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert [r["controller"] for r in data["results"]] == ["ctc", "pid"]
+    assert all(r["status"] == "complete" and r["samples"] == 30 for r in data["results"])
+    assert {"cpu", "cores", "date", "versions"} <= set(data["machine"])
+    assert "median" in capsys.readouterr().out
+
+
+def test_import_aprmpc_does_not_start_the_viewer_stack():
+    """``import aprmpc`` (and the CLI dispatcher) import neither meshcat nor zmq, tornado,
+    umsgpack: the replay's dependencies load only when a replay is made."""
+    code = ("import sys, aprmpc, aprmpc.cli.main, aprmpc.cli.track\n"
+            "print([m for m in ('meshcat', 'zmq', 'tornado', 'umsgpack') if m in sys.modules])")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]"

@@ -160,7 +160,7 @@ CHOSEN = {
 }
 
 WHY = {
-    "mpc": "one cost for APRMPC and MPC, the weights the peer libraries of PAPER_NOTES.md "
+    "mpc": "one cost for APRMPC and MPC, the weights the peer libraries of docs/PAPER.md "
            "shared (1e4 |q - q_r|^2 + 1e2 |v - v_r|^2 + 1e-4 |u - u_ff|^2); the other "
            "fields are aprmpc's defaults, written out",
     "duration_s": "the paper does not state it; 10 s covers about 2.5 periods of the "
@@ -168,7 +168,7 @@ WHY = {
     "tail": "the transient from the start at rest dominates a whole-run RMSE; the tail "
             "shows the steady tracking the paper's numbers seem to describe",
     "disturbed_scenario": "the paper gives neither the disturbance nor the uncertainty of "
-                          "§5.4; this is the task of PAPER_NOTES.md plus friction",
+                          "§5.4; this is the task of docs/PAPER.md plus friction",
     "fair_pid_bandwidth_rad_s": "aprmpc.FairPID's default: gains scaled by the effective "
                                 "inertia J_eff = 1/(M^-1)_ii give Kd Ts / J_eff = 3 w Ts = "
                                 "0.45, well inside the sampled derivative loop's stability "

@@ -7,7 +7,7 @@ in :func:`build`, so a peer that is not installed is reported with its import er
 instead of stopping the benchmark. Each also has a ``check_dynamics`` that compares the
 peer's model of the arm with ``pinocchio.aba`` (gravity included) before it is trusted.
 
-The shared task (``shared/PAPER_NOTES.md``): the paper's three-link arm, the paper's
+The shared task (``docs/PAPER.md``): the paper's three-link arm, the paper's
 reference, Ts = 0.01 s, horizon 10, torques within ±500 N·m, 10 s from rest at q_r(0),
 and one cost for every MPC:
 ``1e4 ‖q − q_r‖² + 1e2 ‖v − v_r‖² + 1e-4 ‖u − u_ff‖²`` per stage, ``u_ff`` the nominal
