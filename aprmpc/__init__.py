@@ -1,7 +1,11 @@
 """aprmpc: robust adaptive model predictive control of robot arms.
 
 Pinocchio gives the rigid-body dynamics and their analytic derivatives, ProxQP solves
-the MPC's quadratic programs. See ``docs/ARCHITECTURE.md`` for the data flow.
+the MPC's quadratic programs. The sub-packages follow the data flow: ``model`` (the arm,
+its linearisation, references) → ``control`` (the controllers) → ``sim`` (plant,
+scenarios, closed loop, metrics) → ``records`` and ``viz`` (run records, plots, replay);
+``config`` describes a run as data, ``paper`` reproduces the paper, ``cli`` is the
+``aprmpc`` command. See ``docs/ARCHITECTURE.md``.
 """
 
 from .control.computed_torque import ComputedTorque
@@ -12,6 +16,7 @@ from .control.mpc import APRMPC, LinearMPC, MPCSettings, RobustAdaptiveMPC
 from .control.pid import PID, FairPID
 from .exceptions import (
     AprmpcError,
+    ConfigError,
     DimensionError,
     NonFiniteError,
     RecordError,
@@ -48,6 +53,7 @@ __all__ = [
     "SCENARIOS",
     "AprmpcError",
     "ComputedTorque",
+    "ConfigError",
     "Constant",
     "Controller",
     "DimensionError",

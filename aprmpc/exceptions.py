@@ -63,9 +63,12 @@ class ConfigError(AprmpcError, ValueError):
         Dotted key of the value (``"controller.lam"``, ``"duration"``).
     message : str
         What is wrong and what is accepted.
+    label : str, optional
+        How the user wrote the key, when known (``"--set controller.lam"``).
     """
 
-    def __init__(self, key: str, message: str) -> None:
+    def __init__(self, key: str, message: str, label: str | None = None) -> None:
         self.key = key
         self.message = message
-        super().__init__(f"{key}: {message}")
+        self.label = label
+        super().__init__(f"{label or key}: {message}")

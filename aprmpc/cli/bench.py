@@ -99,7 +99,8 @@ def _run(args: argparse.Namespace) -> int:
         try:
             built = build_run(config)
         except ConfigError as exc:
-            raise UsageError(f"{name}: {config.label(exc.key)}: {exc.message}") from exc
+            raise UsageError(f"{name}: {exc.label or config.label(exc.key)}: "
+                             f"{exc.message}") from exc
         if built.samples <= args.warmup + 1:
             raise UsageError(f"--duration {args.duration:g} s gives {built.samples} samples, "
                              f"not more than --warmup {args.warmup} + 1")

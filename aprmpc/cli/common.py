@@ -72,17 +72,20 @@ def verbosity(args: argparse.Namespace) -> int:
 def configure_logging(level: int) -> None:
     """Log aprmpc's messages to stderr at the level of the verbosity."""
     logger = logging.getLogger("aprmpc")
-    logger.setLevel({-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(
-        level, logging.DEBUG))
-    if not any(getattr(h, "_aprmpc_cli", False) for h in logger.handlers):
+    if level >= 1:
+        logger.setLevel(logging.INFO if level == 1 else logging.DEBUG)
+    handler = next((h for h in logger.handlers if getattr(h, "_aprmpc_cli", False)), None)
+    if handler is None:
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
         handler._aprmpc_cli = True  # type: ignore[attr-defined]
         logger.addHandler(handler)
-        logger.propagate = False
+    handler.setLevel({-1: logging.ERROR, 0: logging.WARNING, 1: logging.INFO}.get(
+        level, logging.DEBUG))
     # the commands report a run's status themselves: the runner's log only when verbose
-    logging.getLogger("aprmpc.sim.runner").setLevel(logging.NOTSET if level >= 1
-                                                    else logging.CRITICAL)
+    handler.filters.clear()
+    if level < 1:
+        handler.addFilter(lambda record: record.name != "aprmpc.sim.runner")
 
 
 def say(args: argparse.Namespace, *lines: str) -> None:

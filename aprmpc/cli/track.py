@@ -243,11 +243,11 @@ def _run(args: argparse.Namespace) -> int:
         raise UsageError(f"--chunk-samples must be >= 1, got {args.chunk_samples}")
     _check_output(args.json, "--json")
     _check_output(args.plot, "--plot")
-    config = compose(layers_from_args(args))
+    config = compose(layers_from_args(args))  # its ConfigErrors carry their label
     try:
         built = build_run(config)
     except ConfigError as exc:
-        raise UsageError(f"{config.label(exc.key)}: {exc.message}") from exc
+        raise UsageError(f"{exc.label or config.label(exc.key)}: {exc.message}") from exc
     if args.print_config:
         sys.stdout.write(dumps_toml(built.resolved))
         return EXIT_OK

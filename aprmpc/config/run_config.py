@@ -230,7 +230,8 @@ def compose(layers: list[Layer]) -> RunConfig:
         try:
             data = _normalize(layer.data, layer.source)
         except ConfigError as exc:  # no provenance yet: say where the key came from
-            raise ConfigError(_layer_label(layer, exc.key), exc.message) from exc
+            raise ConfigError(exc.key, exc.message, label=_layer_label(layer, exc.key)) \
+                from exc
         for comp in _NAMED:
             new = data.get(comp, {}).get("name")
             if new is not None and new != doc.get(comp, {}).get("name"):
@@ -310,8 +311,9 @@ def _mentions(text: str, name: str) -> bool:
 def _blame(exc: BaseException, component: str, names, config: RunConfig,
            extra: tuple[str, ...] = ()) -> str:
     """The key an error message is about: the user-set options of ``component``, then
-    the user-set top-level keys of ``extra``, then its other options, named as a word
-    in the message; the component itself when none is."""
+    the user-set top-level keys of ``extra``, named as a word in the message; the
+    component itself when the user set other options of it (the message then lists
+    them); else an option the message names, or the component."""
     text = str(exc)
     user = {k.split(".", 1)[1].split(".")[0] for k in config.user_set(component)}
     by_length = sorted(names, key=lambda n: -len(n))
@@ -321,6 +323,8 @@ def _blame(exc: BaseException, component: str, names, config: RunConfig,
     for name in extra:
         if name in config.provenance and _mentions(text, name):
             return name
+    if user:  # the user changed something else: name that, not an untouched default
+        return component
     for name in by_length:
         if _mentions(text, name):
             return f"{component}.{name}"
