@@ -57,7 +57,7 @@ FLAGS = {
 
 def _keys() -> list[str]:
     """Configuration keys of every component, found the way the CLI finds them."""
-    from aprmpc.config.run_config import RunSettings
+    from aprmpc.config import RunSettings
 
     keys = [f.name for f in dataclasses.fields(RunSettings)]
     for name, cls in aprmpc.CONTROLLERS.items():

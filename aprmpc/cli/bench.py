@@ -66,8 +66,7 @@ def _header() -> dict:
 
 def _run(args: argparse.Namespace) -> int:
     import aprmpc
-    from aprmpc.config import Layer, build_run, compose, parse_assignment
-    from aprmpc.config.run_config import set_dotted
+    from aprmpc.config import Layer, build_run, compose, parse_assignment, set_dotted
     from aprmpc.exceptions import ConfigError
     from aprmpc.records.atomic import write_text
 

@@ -123,8 +123,7 @@ FLAG_KEYS = {"controller": "controller.name", "scenario": "scenario.name",
 
 def layers_from_args(args: argparse.Namespace) -> list:
     """The configuration layers of the command line: record, files, flags, --set."""
-    from aprmpc.config import Layer, load_toml, parse_assignment
-    from aprmpc.config.run_config import set_dotted
+    from aprmpc.config import Layer, load_toml, parse_assignment, set_dotted
 
     layers = []
     if args.from_record is not None:
