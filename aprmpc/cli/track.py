@@ -312,9 +312,8 @@ def _execute(args, built, path: Path, shown_path: Path | None) -> int:
     if args.json:
         write_text(args.json, json.dumps(out, indent=2, default=float) + "\n")
     if interrupted is not None:
-        if shown_path is not None:
-            print(f"{PROG}: interrupted; the record up to then is in {path}", file=sys.stderr)
-        raise interrupted
+        raise KeyboardInterrupt(f"interrupted; the record up to then is in {path}"
+                                if shown_path is not None else "interrupted") from interrupted
     if args.plot:
         from aprmpc.viz.plotting import plot_record
 

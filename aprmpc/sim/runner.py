@@ -353,11 +353,12 @@ def run_streamed(controller: Controller, plant: Plant, duration: float, path: st
         writer.finalize({"status": f"failed before the first step: {type(exc).__name__}: "
                                    f"{exc}"}, empty=buffer.arrays)
         raise
-    if writer.chunks == 0:  # failed at the first step: an empty chunk gives the shapes
-        writer.write_chunk({k: v[:0] for k, v in buffer.arrays.items()})
+    # finalised first, then the metrics (a second Ctrl-C while they are computed from the
+    # chunks leaves a finalised record without them)
+    writer.finalize({"status": status, "wall_time_s": time.perf_counter() - wall},
+                    empty=buffer.arrays)
     metrics = stored_record_metrics(StoredRecord(writer.path), controller.robot)
-    writer.finalize({"status": status, "wall_time_s": time.perf_counter() - wall,
-                     "metrics": metrics})
+    writer.finalize({"metrics": metrics})
     if error is not None and (raise_errors or isinstance(error, KeyboardInterrupt)):
         raise error
     return StoredRecord(writer.path)
