@@ -58,21 +58,23 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser of ``aprmpc track`` (choices from aprmpc.CONTROLLERS and SCENARIOS)."""
     import aprmpc
     from aprmpc.config import RunSettings
+    from aprmpc.config.layers import DEFAULTS
     from aprmpc.records.writer import DEFAULT_CHUNK_SAMPLES
 
     d = RunSettings()
+    dflt = {k: v["name"] for k, v in DEFAULTS.items()}
     p = make_parser(PROG, "Track a joint reference with one controller in closed loop and "
                           "report the metrics.", DETAILS, EXAMPLES)
     g = p.add_argument_group("the run (shortcuts for configuration keys)")
     g.add_argument("--controller", choices=sorted(aprmpc.CONTROLLERS), metavar="NAME",
                    help="controller: " + ", ".join(sorted(aprmpc.CONTROLLERS))
-                   + " (default: aprmpc)")
+                   + f" (default: {dflt['controller']})")
     g.add_argument("--scenario", choices=list(aprmpc.SCENARIOS), metavar="NAME",
                    help="plant scenario: " + ", ".join(aprmpc.SCENARIOS)
-                   + " (default: disturbed)")
+                   + f" (default: {dflt['scenario']})")
     g.add_argument("--robot", metavar="NAME|URDF",
                    help="a known robot (" + ", ".join(aprmpc.KNOWN_ROBOTS)
-                   + ") or a URDF file (default: three_link)")
+                   + f") or a URDF file (default: {dflt['robot']})")
     g.add_argument("--duration", type=float, metavar="S",
                    help=f"run length [s] (default: {d.duration:g})")
     g.add_argument("--Ts", type=float, metavar="S",
@@ -219,12 +221,12 @@ def _check_output(path: Path | None, flag: str) -> None:
 
 def _check_memory(args, built) -> None:
     """--plot and --replay load the whole record: refuse runs too long for memory."""
-    from aprmpc.sim.runner import _bytes_per_sample
+    from aprmpc.sim.runner import bytes_per_sample
     from aprmpc.system_info import available_memory
 
     if not (args.plot or args.replay):
         return
-    need = built.samples * _bytes_per_sample(built.robot, None)
+    need = built.samples * bytes_per_sample(built.robot, None)
     avail = available_memory()
     if avail is not None and need > 0.5 * avail:
         flag = "--plot" if args.plot else "--replay"
@@ -234,7 +236,7 @@ def _check_memory(args, built) -> None:
                          "part of the record")
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, argv: list[str]) -> int:
     from aprmpc.config import build_run, compose, dumps_toml
     from aprmpc.exceptions import ConfigError
 
@@ -273,13 +275,13 @@ def _run(args: argparse.Namespace) -> int:
         if args.from_record is not None and path.resolve() == args.from_record.resolve():
             path = args.out / f"{name}_rerun"
     try:
-        return _execute(args, built, path, None if tmp else path)
+        return _execute(args, argv, built, path, None if tmp else path)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _execute(args, built, path: Path, shown_path: Path | None) -> int:
+def _execute(args, argv: list[str], built, path: Path, shown_path: Path | None) -> int:
     import logging
 
     import aprmpc
@@ -291,7 +293,6 @@ def _execute(args, built, path: Path, shown_path: Path | None) -> int:
         check_replaceable(path)
     except aprmpc.RecordError as exc:
         raise UsageError(f"--out/--name: {exc}") from exc
-    argv = sys.argv[1:] if args._argv is None else args._argv
     meta = {**built.meta(), "command": "aprmpc track " + shlex.join(argv)}
     started = time.perf_counter()
 
@@ -347,13 +348,8 @@ def _replay(args, robot, record) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``aprmpc track`` with ``argv``; returns the exit code."""
-    parser = build_parser()
-
-    def body(args):
-        args._argv = argv
-        return _run(args)
-
-    return run_main(PROG, parser, argv, body)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return run_main(PROG, build_parser(), argv, lambda args: _run(args, argv))
 
 
 if __name__ == "__main__":

@@ -119,8 +119,9 @@ def _samples(duration: float, Ts: float) -> int:
     return round(duration / Ts)
 
 
-def _bytes_per_sample(robot: RobotModel, Np: int | None) -> int:
-    """Memory of one recorded sample without extras [bytes]."""
+def bytes_per_sample(robot: RobotModel, Np: int | None = None) -> int:
+    """Memory of one recorded sample of ``robot``, without extras [bytes] (with ``Np``:
+    the recorded predictions of a horizon of ``Np`` too)."""
     nx, n = robot.nx, robot.nv
     floats = 1 + 2 * nx + 7 * n + 1 + 2 + (Np * nx if Np else 0)
     return 8 * floats + 1 + 4 + 1
@@ -275,7 +276,7 @@ def run(controller: Controller, plant: Plant, duration: float, *, x0: np.ndarray
     """
     N = _samples(duration, controller.Ts)
     x0 = _start(controller, x0, t0)
-    need = N * _bytes_per_sample(controller.robot,
+    need = N * bytes_per_sample(controller.robot,
                                  getattr(controller, "Np", None) if record_predictions else None)
     avail = available_memory()
     if avail is not None and need > avail:
