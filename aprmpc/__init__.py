@@ -1,7 +1,11 @@
 """aprmpc: robust adaptive model predictive control of robot arms.
 
 Pinocchio gives the rigid-body dynamics and their analytic derivatives, ProxQP solves
-the MPC's quadratic programs. See ``docs/ARCHITECTURE.md`` for the data flow.
+the MPC's quadratic programs. The sub-packages follow the data flow: ``model`` (the arm,
+its linearisation, references) → ``control`` (the controllers) → ``sim`` (plant,
+scenarios, closed loop, metrics) → ``records`` and ``viz`` (run records, plots, replay);
+``config`` describes a run as data, ``paper`` reproduces the paper, ``cli`` is the
+``aprmpc`` command. See ``docs/ARCHITECTURE.md``.
 """
 
 from .control.computed_torque import ComputedTorque
@@ -12,6 +16,7 @@ from .control.mpc import APRMPC, LinearMPC, MPCSettings, OffsetFreeMPC, RobustAd
 from .control.pid import PID, FairPID
 from .exceptions import (
     AprmpcError,
+    ConfigError,
     DimensionError,
     InfeasibleSettings,
     NonFiniteError,
@@ -31,13 +36,15 @@ from .model.reference import (
     default_reference,
 )
 from .model.robot import KNOWN_ROBOTS, RobotModel, load_robot
-from .records.record import RunRecord, load_record, save_record
+from .records.reader import StoredRecord, load_record, open_record
+from .records.record import RunRecord
+from .records.writer import RecordWriter, save_record
 from .sim.metrics import iafv, max_abs_error, rmse, rmse_per_joint
 from .sim.plant import Plant, PlantConfig
-from .sim.runner import run
+from .sim.runner import run, run_streamed
 from .sim.scenarios import SCENARIOS, Scenario, make_scenario
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "APRMPC",
@@ -47,6 +54,7 @@ __all__ = [
     "SCENARIOS",
     "AprmpcError",
     "ComputedTorque",
+    "ConfigError",
     "Constant",
     "Controller",
     "DimensionError",
@@ -63,6 +71,7 @@ __all__ = [
     "Plant",
     "PlantConfig",
     "RecordError",
+    "RecordWriter",
     "Reference",
     "RobotFileError",
     "RobotModel",
@@ -71,6 +80,7 @@ __all__ = [
     "RunRecord",
     "Scenario",
     "StepInfo",
+    "StoredRecord",
     "UnsupportedRobot",
     "ZOHDiscretizer",
     "__version__",
@@ -84,8 +94,10 @@ __all__ = [
     "make_controller",
     "make_scenario",
     "max_abs_error",
+    "open_record",
     "rmse",
     "rmse_per_joint",
     "run",
+    "run_streamed",
     "save_record",
 ]

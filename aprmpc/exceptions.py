@@ -68,3 +68,23 @@ class StiffPlantError(AprmpcError, ValueError):
 class TimeOrderError(AprmpcError, ValueError):
     """A controller was stepped at a time before its previous step; call ``reset(t0)``
     to start a new run."""
+
+
+class ConfigError(AprmpcError, ValueError):
+    """A configuration value is unknown, of the wrong type or out of range.
+
+    Parameters
+    ----------
+    key : str
+        Dotted key of the value (``"controller.lam"``, ``"duration"``).
+    message : str
+        What is wrong and what is accepted.
+    label : str, optional
+        How the user wrote the key, when known (``"--set controller.lam"``).
+    """
+
+    def __init__(self, key: str, message: str, label: str | None = None) -> None:
+        self.key = key
+        self.message = message
+        self.label = label
+        super().__init__(f"{label or key}: {message}")
