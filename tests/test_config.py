@@ -98,7 +98,8 @@ def test_plant_and_scenario_options_come_from_their_code():
     """Every PlantConfig field is a plant key; make_scenario's keywords are scenario keys."""
     run = build(SHORT)
     assert set(run.resolved["plant"]) == {f.name for f in dataclasses.fields(aprmpc.PlantConfig)}
-    assert set(run.resolved["scenario"]) == {"name", "disturbance_scale", "mass_factor"}
+    assert set(run.resolved["scenario"]) == {"name", "disturbance_scale", "mass_factor",
+                                             "payload"}
     assert set(run.resolved["robot"]) == {"name", "gravity", "effort_limit", "velocity_limit"}
 
 
@@ -204,12 +205,12 @@ def test_resolved_configuration_rebuilds_itself(controller):
 
 
 def test_resolved_configuration_is_the_effective_one():
-    """The MPC baseline's resolved settings say adaptive = tube = false (what LinearMPC
+    """The MPC baseline's resolved settings say estimator = none, tube = false (what LinearMPC
     forces), the plant holds the scenario's friction and disturbance, the reference is
     the exact object spec, and x0 is the start state."""
     run = build({"controller": "mpc", **SHORT})
     c = run.resolved["controller"]
-    assert c["adaptive"] is False and c["tube"] is False and c["qp"] is None
+    assert c["estimator"] == "none" and c["tube"] is False and c["qp"] is None
     p = run.resolved["plant"]
     assert p["viscous"] == [2.0, 2.0, 2.0] and p["mass_scale"] == {"3": 1.2}
     assert p["disturbance"]["factory"] == "aprmpc.sim.scenarios:SinusoidalDisturbance"

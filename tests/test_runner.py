@@ -232,7 +232,7 @@ def test_record_saves_and_loads(three_link, tmp_path):
     back = aprmpc.load_record(path)
     for name, arr in rec.arrays().items():
         np.testing.assert_array_equal(getattr(back, name), arr, err_msg=name)
-    assert back.extras.keys() == rec.extras.keys() == {"estimate_bias", "estimate_theta_norm"}
+    assert back.extras.keys() == rec.extras.keys() >= {"bias_estimate", "mass_estimate"}
     for name, arr in rec.extras.items():
         np.testing.assert_array_equal(back.extras[name], arr, err_msg=name)
     meta = {k: v for k, v in back.meta.items() if k not in RESERVED_META}
@@ -253,14 +253,17 @@ def test_meta_describes_the_run(three_link):
 
 
 def test_estimator_state_is_recorded_for_the_adaptive_mpc_only(three_link):
-    """An APRMPC record carries the estimator's bias and ‖Θ̂ − Θ0‖ per step; a
-    computed-torque record does not."""
+    """An APRMPC record carries its estimate per step (torque bias, payload mass), the
+    acceleration residual and the W-exit flag; a computed-torque record carries none."""
     _, apr = closed_loop(three_link, "aprmpc")
-    assert apr.estimate_bias.shape == (len(apr), three_link.nx)
-    assert apr.estimate_theta_norm.shape == (len(apr),)
-    assert np.isfinite(apr.estimate_bias).all()
+    n = three_link.nv
+    assert apr.extras["bias_estimate"].shape == (len(apr), n)
+    assert apr.extras["mass_estimate"].shape == (len(apr), 1)
+    assert apr.extras["accel_residual"].shape == (len(apr), n)
+    assert apr.extras["w_exit"].shape == (len(apr),)
+    assert np.isfinite(apr.extras["bias_estimate"]).all()
     _, ctc = closed_loop(three_link, "ctc")
-    assert ctc.estimate_bias is None and ctc.estimate_theta_norm is None
+    assert ctc.extras == {}
 
 
 def test_predictions_are_recorded_on_request(three_link):

@@ -120,11 +120,11 @@ def test_log_fields_that_change_shape_fail_the_run_keeping_the_samples(three_lin
 
 
 def test_adaptive_mpc_logs_its_estimator(three_link):
-    """APRMPC records the estimator's bias and ‖Θ̂ − Θ0‖ per step; computed torque
-    records no extras."""
+    """APRMPC with the paper's law records its bias and ‖Θ̂ − Θ0‖ per step (the names of
+    aprmpc 0.1); computed torque records no extras."""
     from _factories import closed_loop
 
-    _, apr = closed_loop(three_link, "aprmpc")
+    _, apr = closed_loop(three_link, "aprmpc", options=(("estimator", "paper"),))
     assert apr.extras["estimate_bias"].shape == (len(apr), three_link.nx)
     assert apr.estimate_theta_norm is apr.extras["estimate_theta_norm"]
     _, ctc = closed_loop(three_link, "ctc")

@@ -74,7 +74,7 @@ def test_config_file_flags_and_set_are_layered(tmp_path):
     assert res.returncode == 0, res.stderr
     cfg = aprmpc.open_record(tmp_path / "runs" / "cfg").meta["config"]
     assert cfg["controller"]["name"] == "mpc" and cfg["controller"]["Np"] == 9
-    assert cfg["controller"]["qp"]["eps_abs"] == 1e-7 and cfg["controller"]["adaptive"] is False
+    assert cfg["controller"]["qp"]["eps_abs"] == 1e-7 and cfg["controller"]["estimator"] == "none"
     assert cfg["plant"]["viscous"] == 1.0 and cfg["plant"]["payload_mass"] == 0.5
     assert cfg["scenario"]["name"] == "peer_task" and cfg["seed"] == 2
     assert cfg["duration"] == 0.5
@@ -96,7 +96,7 @@ def test_rerun_from_a_record_reproduces_the_torques_exactly(tmp_path):
     """APRMPC on the disturbed plant with options set by --set, rerun from its record in a
     new process, applies bit-identical torques and reaches bit-identical states."""
     first = track("--controller", "aprmpc", "--duration", "1.0", "--seed", "3",
-                  "--set", "controller.lam=0.05", "--set", "plant.payload_mass=1.5",
+                  "--set", "controller.bias_bandwidth=12", "--set", "plant.payload_mass=1.5",
                   "--set", "scenario.mass_factor=1.3", "--out", "runs", "--name", "orig",
                   "--json", "orig.json", cwd=tmp_path)
     assert first.returncode == 0, first.stderr
@@ -108,9 +108,10 @@ def test_rerun_from_a_record_reproduces_the_torques_exactly(tmp_path):
     assert len(a) == len(b) == 100
     assert a.u.tobytes() == b.u.tobytes()
     assert a.x_true.tobytes() == b.x_true.tobytes()
-    assert a.extras["estimate_bias"].tobytes() == b.extras["estimate_bias"].tobytes()
+    assert a.extras["bias_estimate"].tobytes() == b.extras["bias_estimate"].tobytes()
+    assert a.extras["mass_estimate"].tobytes() == b.extras["mass_estimate"].tobytes()
     assert a.meta["config"] == b.meta["config"]
-    assert a.meta["config"]["controller"]["lam"] == 0.05
+    assert a.meta["config"]["controller"]["bias_bandwidth"] == 12
     assert a.meta["versions"]["aprmpc"] == aprmpc.__version__
     summary = json.loads((tmp_path / "orig.json").read_text())
     assert summary["rmse"] == a.meta["metrics"]["rmse"] and summary["config"] == a.meta["config"]

@@ -17,7 +17,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..records.record import _atomic_write, save_record
+from ..records.atomic import atomic_write as _atomic_write
+from ..records.writer import save_record
 from ..system_info import machine
 from . import dataset, sampler
 from .engine import CampaignInterrupted, map_runs
@@ -132,7 +133,7 @@ def rerun(out: str | Path, rid: str, record_dir: str | Path | None = None,
     stored, fresh : dict
         The dataset's row and the new one (their metrics agree for a deterministic run).
     record_path : Path or None
-        The run record (``.npz`` + ``.json``, for ``scripts/replay.py``) when
+        The run record (a record folder, for ``scripts/replay.py``) when
         ``record_dir`` is given.
 
     Raises

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..records.record import _atomic_write
+from ..records.atomic import atomic_write as _atomic_write
 from . import dataset
 from .campaign import rerun_command
 
@@ -313,7 +313,7 @@ def render(out: str | Path, figure_dir: str | Path | None = None,
         "## Failures", failure_table(rows),
         "## Worst runs",
         "Each command reruns the run alone from its stored spec and writes a record for "
-        "`python scripts/replay.py RECORD.npz`.", worst_runs(rows, controllers, out),
+        "`python scripts/replay.py RECORD`.", worst_runs(rows, controllers, out),
         "## APRMPC's targets", targets(rows, controllers, arms),
         "## Timings", timings(out),
     ]

@@ -120,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     except _Usage as exc:
         print(f"campaign: error: {exc}", file=sys.stderr)
         return 2
+    except SystemExit as exc:  # --help
+        return exc.code if isinstance(exc.code, int) else 0
     from .. import campaign as C
     from ..campaign.engine import CampaignInterrupted
     from ..campaign.scoreboard import load_rows, write_scoreboard

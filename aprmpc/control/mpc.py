@@ -956,9 +956,17 @@ class RobustAdaptiveMPC(Controller):
         return self.plan_errors() + tab.xr[r0 + 1 : r0 + self.Np + 1]
 
     def log_fields(self) -> dict[str, np.ndarray]:
-        """Per-step state for the run record: the inertial estimate (masses and the
-        adapted bodies' parameters), the bias [N·m] and the acceleration residual."""
-        out = {"accel_residual": self.last_accel_residual.copy()}
+        """Per-step state for the run record: the one-step acceleration residual [rad/s²],
+        whether it left W, the QP's terminal constraint, and the estimate — the bias
+        [N·m], the payload or link masses [kg] and the adapted bodies' parameters — or, with
+        the paper's law, its bias ``d̂`` and ``‖Θ̂ − Θ₀‖_F`` (``estimate_bias``,
+        ``estimate_theta_norm``)."""
+        out = {"accel_residual": self.last_accel_residual.copy(),
+               "w_exit": np.asarray(self.info.w_exit), "terminal": np.asarray(self.info.terminal)}
+        est = self.estimator
+        if est is not None:
+            out["estimate_bias"] = est.bias.copy()
+            out["estimate_theta_norm"] = np.asarray(np.linalg.norm(est.theta - est.theta0))
         if self.inertial is not None:
             out["bias_estimate"] = self.inertial.bias.copy()
             if self._adapt_ids:
@@ -989,13 +997,13 @@ class APRMPC(RobustAdaptiveMPC):
 
 class LinearMPC(RobustAdaptiveMPC):
     """The paper's MPC baseline: the same linearised model and QP, no adaptation, no tube,
-    no reference projection."""
+    no reference projection, no braking rows."""
 
     name = "mpc"
 
     def __init__(self, robot, reference, Ts=0.01, settings=None, **overrides):
         overrides = {"estimator": "none", "tube": False, "reference_projection": False,
-                     **overrides}
+                     "braking": False, **overrides}
         super().__init__(robot, reference, Ts, settings, **overrides)
 
 
@@ -1008,5 +1016,5 @@ class OffsetFreeMPC(RobustAdaptiveMPC):
 
     def __init__(self, robot, reference, Ts=0.01, settings=None, **overrides):
         overrides = {"estimator": "bias", "tube": False, "reference_projection": False,
-                     **overrides}
+                     "braking": False, **overrides}
         super().__init__(robot, reference, Ts, settings, **overrides)
