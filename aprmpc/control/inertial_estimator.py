@@ -228,7 +228,17 @@ class InertialEstimator:
     Ts : float
         Sampling time [s].
     memory : float
-        ``T_π`` [s] of the parameters' forgetting.
+        ``T_π`` [s] of the parameters' forgetting while nothing changes.
+    change_memory : float
+        Memory [s] used while a change is detected (see ``change_ratio``).
+    change_ratio : float
+        A change (a payload picked up or released) is detected when the fast average
+        (over ~3 samples) of the parameters' normalised residual energy exceeds this
+        multiple of its slow average (over ~2 s); the short memory is then used for
+        ``change_hold`` seconds. A disturbance that is always there raises both
+        averages and is no change.
+    change_hold : float
+        How long [s] the short memory is kept after a detection.
     bias : bool
         Estimate the bias ``b``.
     bias_bandwidth : float
@@ -243,8 +253,10 @@ class InertialEstimator:
     """
 
     def __init__(self, model: pin.Model, block: PayloadBlock | BodyBlock | None, Ts: float,
-                 *, memory: float = 1.0, bias: bool = True, bias_bandwidth: float = 20.0,
-                 bias_order: int = 2, bias_bound: np.ndarray, noise: np.ndarray) -> None:
+                 *, memory: float = 1.0, change_memory: float | None = None,
+                 change_ratio: float = 25.0, change_hold: float = 0.5, bias: bool = True,
+                 bias_bandwidth: float = 20.0, bias_order: int = 2, bias_bound: np.ndarray,
+                 noise: np.ndarray) -> None:
         self.model, self.data = model, model.createData()
         self.block = block
         n = model.nv
@@ -265,7 +277,13 @@ class InertialEstimator:
         self.bias_bandwidth = float(bias_bandwidth)
         self._F, self._L = polynomial_filter(Ts, bias_bandwidth, bias_order)
         self.bias_order = int(bias_order)
-        self._forget = 1.0 / np.sqrt(1.0 - Ts / memory)
+        self._forget_slow = 1.0 / (1.0 - Ts / memory)
+        cm = min(memory, 0.2) if change_memory is None else float(change_memory)
+        if not (np.isfinite(cm) and Ts <= cm <= memory):
+            raise ValueError(f"change_memory must be in [Ts, memory], got {change_memory}")
+        self._forget_fast = 1.0 / (1.0 - Ts / cm)
+        self.change_ratio, self.change_hold = float(change_ratio), float(change_hold)
+        self._a_fast, self._a_slow = 1.0 - np.exp(-1.0 / 3.0), Ts / 2.0
         std = block.std if block is not None else np.zeros(0)
         self.P0 = np.diag(std**2)
         self._p0_diag = std**2
@@ -279,7 +297,10 @@ class InertialEstimator:
         self._bias = self._bstate[0]
         self.P = self.P0.copy()
         self.updates = 0
+        self.changes = 0
         self.last_residual = np.zeros(self.n)
+        self._e_fast = self._e_slow = 0.0
+        self._hold = 0
         self._refresh()
 
     def _refresh(self) -> None:
@@ -333,6 +354,23 @@ class InertialEstimator:
         Y = pin.computeJointTorqueRegressor(self.model, self.data, q, v, a)
         return Y, Y[:, self.rest] @ self.pi_all0[self.rest]
 
+    def _forgetting(self, y: np.ndarray) -> float:
+        """Covariance factor ``1/λ`` of this step: the slow memory, or the short one
+        while a change is detected (module docstring)."""
+        e = float(y @ np.linalg.solve(self.R, y)) / self.n
+        self._e_fast += self._a_fast * (e - self._e_fast)
+        if self.updates > 20 and self._e_fast > self.change_ratio * self._e_slow:
+            if self._hold == 0:
+                self.changes += 1
+            self._hold = max(1, round(self.change_hold / self.Ts))
+        else:
+            # the slow average learns only while no change is detected
+            self._e_slow += self._a_slow * (e - self._e_slow) if self.updates > 0 else e
+        if self._hold > 0:
+            self._hold -= 1
+            return self._forget_fast
+        return self._forget_slow
+
     def update(self, x0: np.ndarray, x1: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """One step with the sample ``x0 → x1`` under torque ``tau`` [N·m]: RLS of the
         parameters (extended for nonlinear coordinates), then the bias.
@@ -354,7 +392,7 @@ class InertialEstimator:
             G = np.linalg.solve(S, PH.T).T  # gain, (p, n)
             theta += G @ y
             P -= G @ PH.T
-            P *= self._forget**2
+            P *= self._forgetting(y)
             d = np.diag(P)
             over = d > self._p0_diag
             if over.any():

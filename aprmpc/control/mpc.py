@@ -86,8 +86,9 @@ class MPCSettings:
         ``payload_com`` also its centre of mass), or all 10 inertial parameters of the last link,
         of every link, or of the given ones (Pinocchio joint indices, 1-based), in
         log-Cholesky coordinates (:mod:`~aprmpc.control.inertial_estimator`).
-    param_memory : float
-        Forgetting memory ``T_π`` [s] of the parameters.
+    param_memory, change_memory : float
+        Forgetting memories [s] of the parameters: while nothing changes, and for half a
+        second after a change is detected (a jump of the residual's energy).
     bias_bandwidth : float
         Bandwidth ``ω_b`` [rad/s] of the bias filter.
     bias_order : {1, 2, 3}
@@ -162,7 +163,8 @@ class MPCSettings:
     r_per_inertia: bool = True
     estimator: str = "physical"
     adapt: str | tuple = "payload"
-    param_memory: float = 0.5
+    param_memory: float = 3.0
+    change_memory: float = 0.2
     bias_bandwidth: float = 20.0
     bias_order: int = 2
     bias: bool = True
@@ -208,8 +210,8 @@ class MPCSettings:
             raise ValueError("terminal_weight must be 'ancillary' or 'lqr', "
                              f"got {self.terminal_weight!r}")
         for name in ("kf_bandwidth", "theta_radius", "x_scale_q", "x_scale_v", "u_scale",
-                     "param_memory", "bias_bandwidth", "certify_horizon", "projection_blend",
-                     "terminal_position", "v_limit_share", "refresh_tol"):
+                     "param_memory", "change_memory", "bias_bandwidth", "certify_horizon",
+                     "projection_blend", "terminal_position", "v_limit_share", "refresh_tol"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be > 0, got {val}")
@@ -691,6 +693,7 @@ class RobustAdaptiveMPC(Controller):
                                   [self._body_length(j) for j in ids])
             self.inertial = InertialEstimator(
                 self.robot.model, block, self.Ts, memory=s.param_memory,
+                change_memory=min(s.change_memory, s.param_memory),
                 bias=s.bias or s.estimator == "bias", bias_bandwidth=s.bias_bandwidth,
                 bias_order=s.bias_order,
                 bias_bound=self.bias_max, noise=Mii)
@@ -885,12 +888,16 @@ class RobustAdaptiveMPC(Controller):
         return bool(np.all(np.abs(inertial.bias) <= self.bias_term))
 
     def _push_estimate(self, k: int) -> None:
-        """Write the inertial estimate into the model; recompute the table's rows when it
-        moved by more than ``refresh_tol`` of its bodies' scales since they were computed
-        (rows computed later use the new model anyway)."""
+        """Bring the model rows up to the inertial estimate when it has moved by more than
+        ``refresh_tol`` of its bodies' scales since they were computed: write it into the
+        controller's model and recompute the rows of the horizon. Between refreshes every
+        row keeps the same parameters (one consistent time-varying model) and the
+        feedforward carries the current estimate, ``u_ff = τ_rest + Y (π̂ − π_rows) + …``,
+        exact to first order; writing every step's estimate into the newest row made
+        consecutive rows disagree by the estimate's noise and the plans rougher."""
         pi = self.inertial.pi
-        set_body_parameters(self.model, self._adapt_ids, pi)
         if np.max(np.abs(pi - self._pi_tab) / self._pi_scale) > self.cfg.refresh_tol:
+            set_body_parameters(self.model, self._adapt_ids, pi)
             self.table.invalidate(k)
             self._pi_tab = pi.copy()
 
