@@ -157,13 +157,20 @@ class ModelTable:
     def ensure(self, k: int) -> None:
         """Make rows ``k .. k + Np`` available (model) with the reference to ``k + Np + 1``."""
         last = k + self.Np  # last model row needed (terminal law)
+        self.prepare(k)
+        for m in range(max(self.end, k), last + 1):
+            self._compute(m)
+        self.end = max(self.end, last + 1)
+
+    def prepare(self, k: int) -> None:
+        """Room in the buffer for rows ``k .. k + Np + 1`` and the reference sampled to
+        ``k + Np + 1`` (what :meth:`ensure` does before computing rows; the compiled hot path
+        calls it when the window needs it)."""
+        last = k + self.Np
         if k < self.base:
             self.reset_at(k)
         self._slide(k, last + 2 + self.block)
         self._sample_reference(last + 2)
-        for m in range(max(self.end, k), last + 1):
-            self._compute(m)
-        self.end = max(self.end, last + 1)
 
     def reset_at(self, k: int) -> None:
         """Drop every row and restart the buffer at grid index ``k``."""

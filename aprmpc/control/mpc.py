@@ -48,6 +48,8 @@ from .ancillary import InertiaShapedGain
 from .condensed_qp import INF, CondensedQP, QPSettings
 from .controller import Controller
 from .estimator import GradientEstimator
+from .hotpath import BACKENDS
+from .hotpath import attach as attach_backend
 from .inertial_estimator import BodyBlock, InertialEstimator, PayloadBlock
 from .model_table import ModelTable
 from .terminal import ancillary_terminal_weight, lqr, terminal_set
@@ -153,6 +155,10 @@ class MPCSettings:
         Recompute the model rows already in the horizon when the inertial estimate moved
         by more than this fraction of its bodies' mass (and length) scales since they were
         computed.
+    backend : {"auto", "cpp", "python"}
+        Where the control step runs: the compiled hot path (:mod:`~aprmpc.control.hotpath`,
+        the same computation in one C++ call) or this module's Python step (the reference);
+        ``auto`` takes C++ when it is built for this environment and supports the settings.
     qp : QPSettings
     """
 
@@ -194,6 +200,7 @@ class MPCSettings:
     soft_constraints: bool = True
     braking: bool = True
     refresh_tol: float = 0.02
+    backend: str = "auto"
     qp: QPSettings | None = None
 
     def validate(self) -> None:
@@ -202,6 +209,8 @@ class MPCSettings:
             raise ValueError(f"Np must be an integer >= 1, got {self.Np!r}")
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if not (np.isfinite(self.lam) and 0 < self.lam < 2):
             raise ValueError(f"lam must be in (0, 2) (eq. 17), got {self.lam}")
         if not 0 <= self.bias_gain <= 1:
@@ -362,6 +371,7 @@ class RobustAdaptiveMPC(Controller):
         # the bias refers to the middle of the last sample; stage j acts over
         # [t_k + j Ts, t_k + (j+1) Ts]: its middle is (j + 1) Ts later
         self._bias_dt = self.Ts * (np.arange(Np) + 1.0)
+        attach_backend(self)  # the compiled step (settings.backend), bound to this run
 
     def _build(self, t0: float) -> None:
         """Certify the tube, the terminal set and the reference projection along the

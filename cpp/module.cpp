@@ -1,0 +1,144 @@
+// aprmpc._hotpath: the nanobind module.
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+#include <pinocchio/config.hpp>
+#include <proxsuite/config.hpp>
+
+#include "hotpath.hpp"
+
+namespace hp {
+namespace {
+
+int hp_traverse(PyObject* self, visitproc visit, void* arg) {
+  Py_VISIT(Py_TYPE(self));
+  if (!nb::inst_ready(self)) return 0;
+  return nb::inst_ptr<Hotpath>(self)->traverse(visit, arg);
+}
+
+int hp_clear(PyObject* self) {
+  if (nb::inst_ready(self)) nb::inst_ptr<Hotpath>(self)->clear();
+  return 0;
+}
+
+PyType_Slot hp_slots[] = {{Py_tp_traverse, reinterpret_cast<void*>(hp_traverse)},
+                          {Py_tp_clear, reinterpret_cast<void*>(hp_clear)},
+                          {0, nullptr}};
+
+using CArr = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
+using OutArr = nb::ndarray<nb::numpy, double>;
+
+// a numpy copy of an Eigen matrix / vector
+OutArr to_numpy(const RowMat& m, bool as_vector = false) {
+  double* buf = new double[m.size()];
+  std::copy(m.data(), m.data() + m.size(), buf);
+  nb::capsule owner(buf, [](void* p) noexcept { delete[] static_cast<double*>(p); });
+  if (as_vector) {
+    size_t shape[1] = {static_cast<size_t>(m.size())};
+    return OutArr(buf, 1, shape, owner);
+  }
+  size_t shape[2] = {static_cast<size_t>(m.rows()), static_cast<size_t>(m.cols())};
+  return OutArr(buf, 2, shape, owner);
+}
+OutArr vec_numpy(const Vec& v) { return to_numpy(RowMat(v.transpose()), true); }
+
+RowMat as_mat(const CArr& a, long rows, long cols) {
+  if (static_cast<long>(a.size()) != rows * cols) throw std::invalid_argument("wrong shape");
+  return CMapM(a.data(), rows, cols);
+}
+
+// the ZOH of one linearisation (unit tests against aprmpc.model.discretize)
+nb::tuple zoh(CArr Aq, CArr Av, CArr Minv, CArr c, double Ts) {
+  const long n = static_cast<long>(Aq.shape(0));
+  Zoh z(static_cast<int>(n), Ts);
+  RowMat A(2 * n, 2 * n), B(2 * n, n);
+  Vec d(2 * n);
+  z(as_mat(Aq, n, n), as_mat(Av, n, n), as_mat(Minv, n, n), CMapV(c.data(), 2 * n), A.data(),
+    B.data(), d.data());
+  return nb::make_tuple(to_numpy(A), to_numpy(B), vec_numpy(d));
+}
+
+// the condensing of Np stages (unit tests against CondensedQP.condense)
+nb::dict condense(CArr A, CArr B, CArr D, CArr e0, CArr Qstack, CArr R, nb::object V2_inv,
+                  nb::object brake_c) {
+  const long Np = static_cast<long>(A.shape(0)), nx = static_cast<long>(A.shape(1));
+  const long n = nx / 2;
+  CondenseSpec s;
+  s.n = static_cast<int>(n);
+  s.nx = static_cast<int>(nx);
+  s.Np = static_cast<int>(Np);
+  s.braking = !brake_c.is_none();
+  s.nr = static_cast<int>(s.braking ? nx + n : nx);
+  if (s.braking) s.brake_c = CMapV(nb::cast<CArr>(brake_c).data(), n);
+  RowMat Qs = as_mat(Qstack, Np * nx, nx);
+  for (long i = 0; i < Np; ++i) s.Qs.push_back(Qs.block(i * nx, 0, nx, nx));
+  s.Rs = as_mat(R, n, n);
+  s.terminal = !V2_inv.is_none();
+  if (s.terminal) {
+    RowMat k = as_mat(nb::cast<CArr>(V2_inv), 2, 2);
+    s.Vinv = Kron2{k(0, 0), k(0, 1), k(1, 0), k(1, 1)};
+  }
+  Condenser c(s);
+  c.condense(A.data(), B.data(), D.data(), e0.data());
+  nb::dict out;
+  const long m = Np * s.nr;
+  out["H"] = to_numpy(c.H);
+  out["g"] = vec_numpy(c.g);
+  out["C_rows"] = to_numpy(RowMat(c.C.topRows(m)));
+  out["C_term"] = to_numpy(RowMat(c.C.bottomRows(nx)));
+  out["E_free"] = to_numpy(c.E);
+  out["E_rows"] = to_numpy(c.Erows);
+  RowMat G(Np * nx, Np * n);
+  for (long i = 0; i < Np; ++i) G.block(i * nx, 0, nx, Np * n) = c.C.block(i * s.nr, 0, nx, Np * n);
+  out["G"] = to_numpy(G);
+  return out;
+}
+
+nb::list take_calls(Hotpath& h) {
+  nb::list out;
+  for (const QPCall& c : h.calls) {
+    nb::dict d;
+    d["which"] = c.which;
+    d["init"] = c.init;
+    d["H"] = to_numpy(c.H);
+    d["C"] = to_numpy(c.C);
+    d["g"] = vec_numpy(c.g);
+    d["l"] = vec_numpy(c.l);
+    d["u"] = vec_numpy(c.u);
+    d["lb"] = vec_numpy(c.lb);
+    d["ub"] = vec_numpy(c.ub);
+    d["warm"] = vec_numpy(c.warm);
+    out.append(d);
+  }
+  h.calls.clear();
+  return out;
+}
+
+}  // namespace
+}  // namespace hp
+
+NB_MODULE(_hotpath, m) {
+  using namespace hp;
+  m.doc() = "aprmpc's compiled hot path: RobustAdaptiveMPC's control step in one C++ call";
+  m.attr("PIN_VERSION") = PINOCCHIO_VERSION;
+  m.attr("PROXSUITE_VERSION") = PROXSUITE_VERSION;
+  m.attr("EIGEN_VERSION") = std::to_string(EIGEN_WORLD_VERSION) + "." +
+                            std::to_string(EIGEN_MAJOR_VERSION) + "." +
+                            std::to_string(EIGEN_MINOR_VERSION);
+  m.attr("SIMD") = std::string(Eigen::SimdInstructionSetsInUse());
+  m.def("zoh", &zoh, nb::arg("Aq"), nb::arg("Av"), nb::arg("Minv"), nb::arg("c"), nb::arg("Ts"));
+  m.def("condense", &condense, nb::arg("A"), nb::arg("B"), nb::arg("D"), nb::arg("e0"),
+        nb::arg("Qstack"), nb::arg("R"), nb::arg("V2_inv").none(), nb::arg("brake_c").none());
+  nb::class_<Hotpath>(m, "Hotpath", nb::type_slots(hp_slots))
+      .def(nb::init<nb::dict>(), nb::arg("spec"))
+      .def("step", &Hotpath::step, nb::arg("t"), nb::arg("x"))
+      .def("core", &Hotpath::core, nb::arg("t"), nb::arg("x"))
+      .def("ensure", &Hotpath::ensure, nb::arg("k"))
+      .def("compute_row", &Hotpath::compute_row, nb::arg("m"))
+      .def("estimator_update", &Hotpath::estimator_update, nb::arg("x0"), nb::arg("x1"),
+           nb::arg("tau"))
+      .def("views", &Hotpath::views)
+      .def("bench", &Hotpath::bench, nb::arg("what"), nb::arg("reps") = 200)
+      .def("take_calls", &take_calls)
+      .def_rw("capture", &Hotpath::capture)
+      .def_ro("solver_ns", &Hotpath::solver_ns);
+}

@@ -1,0 +1,40 @@
+// ProxQP dense objects, as aprmpc.control.condensed_qp drives them from Python: built once
+// per reset, `init` on the first solve, `update` (H, g, C, bounds, box) afterwards, solved
+// warm-started at a given x. Only qp.cpp includes ProxQP's headers.
+#pragma once
+#include <memory>
+
+namespace hp {
+
+struct QPConf {
+  double eps_abs = 1e-6, eps_rel = 0.0, eps_infeasible = 1e-9;
+  int max_iter = 500, max_iter_in = 20;
+  bool verbose = false;
+};
+
+struct DenseQPImpl;
+
+class DenseQP {
+ public:
+  DenseQP(int n, int n_in, const QPConf& conf);
+  ~DenseQP();
+  DenseQP(const DenseQP&) = delete;
+  DenseQP& operator=(const DenseQP&) = delete;
+
+  // H (n x n), C (n_in x n) row-major; g, lb, ub, warm (n); l, u (n_in). Returns whether
+  // ProxQP reported SOLVED with a finite x; `iters` gets its iteration count.
+  bool run(const double* H, const double* g, const double* C, const double* l, const double* u,
+           const double* lb, const double* ub, const double* warm, int* iters);
+  const double* x() const;  // the last solution (valid until the next run)
+  int n() const { return n_; }
+  int n_in() const { return n_in_; }
+  bool initialised() const { return initialised_; }
+  double last_ns = 0.0;  // wall time of the last init/update + solve [ns]
+
+ private:
+  int n_, n_in_;
+  bool initialised_ = false;
+  std::unique_ptr<DenseQPImpl> impl_;
+};
+
+}  // namespace hp
