@@ -143,6 +143,34 @@ def test_link_estimates_stay_physical_along_a_run(three_link):
     assert worst > 0
 
 
+@pytest.mark.parametrize("scale", [1.5, 0.7])
+def test_link_mass_identified_in_closed_loop(three_link, scale):
+    """Adapting the last link (log-Cholesky, extended RLS) on a plant whose link 3 is
+    ``scale`` × heavier, APRMPC's estimate of that link's mass ends within 5 % of the
+    truth (10 kg nominal) and the run completes."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.APRMPC(three_link, ref, adapt="last")
+    rec = aprmpc.run(ctrl, aprmpc.Plant(three_link, aprmpc.PlantConfig(mass_scale={3: scale})),
+                     6.0)
+    assert rec.meta["status"] == "complete"
+    assert rec.extras["mass_estimate"][-1, 0] == pytest.approx(10.0 * scale, rel=0.05)
+
+
+def test_link_estimate_does_not_run_off_at_low_bandwidth(three_link):
+    """A slow controller (ω = 3 rad/s) on the disturbed task with the last link adapting:
+    the extended RLS is kept to its trust region and box, so the link stays within a few
+    times its nominal mass and the loop does not fail (it once reached 700 kg in 0.1 s and
+    a singular mass matrix)."""
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.APRMPC(three_link, ref, adapt="last", r_weight=1e4 / 3.0**4,
+                         bias_bandwidth=3.0)
+    plant = aprmpc.Plant(three_link, aprmpc.make_scenario("disturbed", three_link).config)
+    rec = aprmpc.run(ctrl, plant, 2.0)
+    assert rec.meta["status"] == "complete"
+    m = rec.extras["mass_estimate"][:, 0]
+    assert np.all(np.isfinite(m)) and m.max() < 30.0 and m.min() > 2.0
+
+
 # ---------------------------------------------------------------- in closed loop
 @pytest.fixture(scope="module")
 def pickup(three_link):

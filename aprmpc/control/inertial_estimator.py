@@ -129,12 +129,19 @@ class BodyBlock:
     mass_scale, length : sequence of float
         Normalisation of each link's coordinates [kg], [m].
     std : float
-        Prior standard deviation of each coordinate.
+        Prior standard deviation of each coordinate (0.25: a quarter of the body's mass
+        scale per standard deviation, since the mass is ``m_ref·exp(2φ₄)``-like).
+    box : float
+        The coordinates are kept within ``box`` standard deviations of the nominal body
+        (:meth:`constrain`): the extended RLS linearises a nonlinear map, and far from the
+        nominal body a poorly excited direction could otherwise run off (a link of 700 kg
+        after 0.1 s on the paper's arm with the prior of ``std = 1``).
     """
 
     linear = False
 
-    def __init__(self, model: pin.Model, joint_ids, mass_scale, length, std: float = 1.0):
+    def __init__(self, model: pin.Model, joint_ids, mass_scale, length, std: float = 0.25,
+                 box: float = 4.0):
         self.joint_ids = tuple(int(j) for j in joint_ids)
         self.bodies = [CholeskyInertia(float(m), float(ell))
                        for m, ell in zip(mass_scale, length, strict=True)]
@@ -145,6 +152,8 @@ class BodyBlock:
             b.to_coordinates(self.pi_nominal[N_PARAMS * k : N_PARAMS * (k + 1)])
             for k, b in enumerate(self.bodies)])
         self.std = np.full(self.size, float(std))
+        self._lo = self.theta0 - box * self.std
+        self._hi = self.theta0 + box * self.std
         self.mass_scale = float(np.mean(mass_scale))
 
     def parameters(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +167,9 @@ class BodyBlock:
         return np.concatenate(pis), jac
 
     def constrain(self, theta: np.ndarray) -> None:
-        """Nothing to do: every coordinate is a physical body."""
+        """Keep ``θ`` in its box around the nominal bodies, in place (every coordinate is
+        a physical body already)."""
+        np.clip(theta, self._lo, self._hi, out=theta)
 
     def masses(self, pi: np.ndarray) -> np.ndarray:
         """Estimated mass of each link [kg]."""
@@ -390,7 +401,14 @@ class InertialEstimator:
             PH = P @ H.T
             S = H @ PH + self.R
             G = np.linalg.solve(S, PH.T).T  # gain, (p, n)
-            theta += G @ y
+            step = G @ y
+            if not self.block.linear:
+                # trust region of the extended RLS: at most a tenth of a prior standard
+                # deviation per coordinate and step (the linearisation is local)
+                over = float(np.max(np.abs(step) / self.block.std))
+                if over > 0.1:
+                    step *= 0.1 / over
+            theta += step
             P -= G @ PH.T
             P *= self._forgetting(y)
             d = np.diag(P)
