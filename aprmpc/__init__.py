@@ -14,6 +14,7 @@ from .control.estimator import GradientEstimator
 from .control.factory import CONTROLLERS, make_controller
 from .control.mpc import APRMPC, LinearMPC, MPCSettings, OffsetFreeMPC, RobustAdaptiveMPC
 from .control.pid import PID, FairPID
+from .control.tube import identify_w_bound
 from .exceptions import (
     AprmpcError,
     ConfigError,
@@ -89,6 +90,7 @@ __all__ = [
     "discretize",
     "expm",
     "iafv",
+    "identify_w_bound",
     "load_record",
     "load_robot",
     "make_controller",

@@ -217,3 +217,35 @@ def test_tightening_at_np_40_is_within_a_small_factor_of_np_10(robots, name):
     u10 = c10.table.u_tight[c10.table.rows(0, 1).start]
     u40 = c40.table.u_tight[c40.table.rows(0, 1).start]
     assert np.all(u40[40] <= 1.5 * u10[10] + 1e-12)
+
+
+def test_identified_w_covers_another_run_of_the_same_plant():
+    """W identified from a calibration run (1.25 × its largest one-step residual) holds on
+    a run of the same disturbed plant with another noise seed: no residual leaves it after
+    the start-up, where the default W is left."""
+    robot = aprmpc.load_robot("ur5")
+    ref = aprmpc.default_reference(robot)
+
+    def late_exits(ctrl, seed):
+        cfg = aprmpc.make_scenario("disturbed", robot, seed=seed).config
+        rec = aprmpc.run(ctrl, aprmpc.Plant(robot, cfg), 4.0)
+        assert rec.meta["status"] == "complete"
+        return rec, int(rec.extras["w_exit"][rec.t >= 0.5].sum())
+
+    calib, exits_default = late_exits(aprmpc.APRMPC(robot, ref, TS), 0)
+    a_bar = aprmpc.identify_w_bound(calib.extras["accel_residual"], calib.t)
+    assert exits_default > 0
+    rec, exits = late_exits(aprmpc.APRMPC(robot, ref, TS, w_bound=a_bar), 1)
+    assert exits == 0
+    assert rec.meta["metrics"]["rmse_tail"] < 1e-3
+
+
+def test_identify_w_bound_checks_its_input():
+    with pytest.raises(ValueError, match="accel_residual"):
+        aprmpc.identify_w_bound(np.zeros(3))
+    with pytest.raises(ValueError, match="margin"):
+        aprmpc.identify_w_bound(np.ones((4, 2)), margin=0.5)
+    with pytest.raises(ValueError, match="no finite sample"):
+        aprmpc.identify_w_bound(np.ones((4, 2)), np.arange(4) * 0.01, skip=1.0)
+    np.testing.assert_allclose(
+        aprmpc.identify_w_bound(np.array([[1.0, -2.0], [-3.0, 0.0]]), margin=1.0), [3.0, 2.0])

@@ -50,6 +50,52 @@ def default_w_bound(tau_max: np.ndarray, M_home: np.ndarray,
     return np.minimum(cap, share * tau_max / np.diag(M_home))
 
 
+def identify_w_bound(accel_residual: np.ndarray, t: np.ndarray | None = None, *,
+                     skip: float = 0.5, margin: float = 1.25,
+                     floor: float = 1e-6) -> np.ndarray:
+    """``ā`` [rad/s²] identified from a calibration run: ``margin`` × the largest one-step
+    acceleration residual per joint, after the first ``skip`` seconds.
+
+    The residual is the one the tube's assumption is about (the measured state minus the
+    QP model's one-step prediction, with the estimate, mapped to accelerations); an APRMPC
+    run records it as ``extras["accel_residual"]``. Pass the result as ``w_bound`` to a
+    controller run on the same plant: the tube then covers what that plant did (what it
+    did not do — a larger payload, a new disturbance — it need not cover).
+
+    Parameters
+    ----------
+    accel_residual : ndarray, shape (K, nv)
+        Residuals [rad/s²] (rows of NaN or zeros before the first residual are ignored).
+    t : ndarray, shape (K,), optional
+        Their times [s] (default: every row counts).
+    skip : float
+        Start-up seconds left out (the start-up transient: at rest behind a moving
+        reference the estimate is still learning).
+    margin : float
+        Factor (≥ 1) on the largest residual.
+    floor : float
+        Smallest half-width [rad/s²] returned (a joint that never moved).
+
+    Returns
+    -------
+    ndarray, shape (nv,)
+    """
+    r = np.asarray(accel_residual, dtype=float)
+    if r.ndim != 2 or r.shape[0] == 0:
+        raise ValueError(f"accel_residual must have shape (K, nv) with K > 0, got {r.shape}")
+    if not margin >= 1.0:
+        raise ValueError(f"margin must be >= 1, got {margin}")
+    if t is not None:
+        t = np.asarray(t, dtype=float)
+        if t.shape != (r.shape[0],):
+            raise ValueError(f"t must have shape ({r.shape[0]},), got {t.shape}")
+        r = r[t >= t[0] + skip]
+    r = r[np.all(np.isfinite(r), axis=1)]
+    if r.shape[0] == 0:
+        raise ValueError(f"accel_residual has no finite sample after skip = {skip} s")
+    return np.maximum(margin * np.max(np.abs(r), axis=0), floor)
+
+
 def torque_to_acceleration_bound(w_torque: np.ndarray, Minv_samples: np.ndarray) -> np.ndarray:
     """``ā = max_k |M_k^{-1}| w̄``: acceleration box covering a torque box ``w̄`` [N·m] at
     every sampled ``M_k^{-1}`` (shape (K, n, n)). Shape (n,)."""
