@@ -266,3 +266,20 @@ def test_long_horizons_start_and_track_on_panda_and_ur10(name, Np, robots):
     assert rec.meta["metrics"]["rmse_tail"] < 1e-4
     assert rec.meta["metrics"]["qp_failures"] == 0
     assert np.all(rec.qp_status[late] == QP_OK)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["three_link", "ur3", "ur5", "xarm7", "z1", "so100",
+                                  "talos_arm", "finger_edu"])
+def test_every_arm_starts_and_enforces_the_terminal_set_after_the_start_up(name, robots):
+    """Issue 9's generality criteria at Np = 10 on the other arms (the first version refused
+    UR10, xArm7, Z1 and SO-100): with default settings APRMPC starts, never falls back or
+    softens, enforces the terminal set from 0.5 s on, and tracks the nominal plant."""
+    robot = robots[name] if name in robots else aprmpc.load_robot(name)
+    ctrl = APRMPC(robot, aprmpc.default_reference(robot), TS)
+    rec = run_plant(ctrl, duration=2.0)
+    late = rec.t >= 0.5
+    assert rec.meta["status"] == "complete"
+    assert ctrl.fallbacks == 0 and ctrl.soft_solves == 0
+    assert np.all(rec.qp_status[late] == QP_OK)
+    assert rec.meta["metrics"]["rmse_tail"] < 1e-3

@@ -1,24 +1,26 @@
 r"""The time-varying error model along the reference, one entry per sample, computed once.
 
 For every sample ``m`` of the reference grid ``t_m = t_0 + m T_s`` the table holds the
-linearisation of the controller's model at the reference point and its zero-order hold,
+linearisation of the controller's model at the middle of the sample along the reference
+(``x̄_m = (x_r(t_m) + x_r(t_{m+1}))/2``, under the torque the reference needs there: the
+sampled map's sensitivity to ``O(T_s³)``) and its zero-order hold,
 
 .. math::
 
     e_{m+1} = A_m e_m + B_m \delta u_m + D_m, \qquad
     D_m = A_m x_r(t_m) + B_m u_m + d_m - x_r(t_{m+1}),
 
-with ``u_m = RNEA(q_r, v_r, a_r)`` of the model, ``(A_m, B_m, d_m)`` the ZOH of
-``(A_l, B_l, c)`` (Pinocchio's analytic ABA derivatives) and ``D_m`` the model's one-step
-error along the reference (for an exact model it is the effect of holding the
-feedforward constant over the sample, of order ``T_s² u̇_ff``). It also holds the
-ancillary gain ``K_m``, the terminal law's correction ``v_m = −B_{v,m}^{-1} D_{v,m}`` with
-its residual ``D'_m = D_m + B_m v_m``, the input tightening of every stage, the
-certificate of the ancillary closed loop (``|V^{-1}(A_m + B_m K_m − Ā)V|``, the
-position-row residual of an acceleration held over the sample, the effective
-acceleration bound) and, for a
-physically adaptive controller, the torque regressor columns ``Y_m`` of the adapted bodies
-(so the feedforward with the current estimate is ``u_m = τ_rest,m + Y_m π̂``).
+with ``u_m = RNEA(x̄_m, ā_m)`` of the model (the torque held over the sample),
+``(A_m, B_m, d_m)`` the ZOH of ``(A_l, B_l, c)`` (Pinocchio's analytic ABA derivatives)
+and ``D_m`` the model's one-step error along the reference (for an exact model it is the
+effect of holding the mid-sample torque constant over the sample, of order
+``T_s³ ü_ff``). It also holds the ancillary gain ``K_m``, the terminal law's correction
+``v_m = −B_{v,m}^{-1} D_{v,m}`` with its residual ``D'_m = D_m + B_m v_m``, the input
+tightening of every stage, the certificate of the ancillary closed loop
+(``|V^{-1}(A_m + B_m K_m − Ā)V|``, the position-row residual of an acceleration held over
+the sample, the effective acceleration bound) and, for a physically adaptive controller,
+the torque regressor columns ``Y_m`` of the adapted bodies (so the feedforward with the
+current estimate is ``u_m = τ_rest,m + Y_m π̂``).
 
 A step of the controller hands out views of the rows ``k .. k + Np`` and computes only
 the one entry that enters the window; the rows live in a sliding buffer, so memory stays
@@ -178,8 +180,13 @@ class ModelTable:
         r = m - self.base
         n = self.n
         x_r = self.xr[r]
-        q, v = x_r[:n], x_r[n:]
-        a = self.acc[r]
+        # everything at the middle of the sample along the reference: the held torque is
+        # the one the reference needs there, and the sampled map's sensitivity is then
+        # exact to O(Ts³) (linearised at the sample's start it is O(Ts² ‖Ȧ_l‖) off, which
+        # on the xArm7 was ten times the certified deviation of the closed loop)
+        x_mid = 0.5 * (x_r + self.xr[r + 1])
+        q, v = x_mid[:n], x_mid[n:]
+        a = 0.5 * (self.acc[r] + self.acc[r + 1])
         model, data = self.model, self.data
         u = pin.rnea(model, data, q, v, a)
         self.u[r] = u
@@ -195,7 +202,7 @@ class ModelTable:
         A_l[n:, :n] = ddq_dq
         A_l[n:, n:] = ddq_dv
         B_l[n:] = Minv
-        c = np.concatenate([v, a]) - A_l @ x_r - B_l @ u
+        c = np.concatenate([v, a]) - A_l @ x_mid - B_l @ u
         A, B, d = self.zoh(A_l, B_l, c)
         self.A[r], self.B[r] = A, B
         self.Minv[r] = Minv

@@ -627,7 +627,12 @@ class RobustAdaptiveMPC(Controller):
         model's own dynamics under the terminal law must land in ``X_f`` with room for the
         propagated disturbance ``(|Λ| + Δ⁺) c``. The linear condition is exact for the
         linearisation; what the arm adds is second order in ``e`` (Coriolis, gravity
-        curvature), so shrinking always ends."""
+        curvature). The box moves towards ``β_t = min(1.5 β_min, β)`` — every box
+        between the two satisfies the linear condition (it is linear in ``β`` and ``β_t``
+        satisfies it with half of ``β_min``'s right-hand side to spare) — so the
+        components far from their minimum shrink most: the second-order terms come from
+        the large ones, and a uniform shrink took small components below their minimum
+        first (SO-100, TALOS arm)."""
         from ..model.integrate import rk4_sample
 
         term, g = self.terminal, self.gain
@@ -637,6 +642,9 @@ class RobustAdaptiveMPC(Controller):
         signs = np.vstack([np.eye(nx), -np.eye(nx),
                            np.random.default_rng(0).choice([-1.0, 1.0], (16, nx))])
         points = samples[:: max(1, len(samples) // 6)]
+        beta_lp = term.beta.copy()
+        beta_t = np.minimum(1.5 * term.beta_min, beta_lp)
+        scale = 1.0
         for _ in range(30):
             ok = True
             for smp in points:
@@ -651,14 +659,13 @@ class RobustAdaptiveMPC(Controller):
                     break
             if ok:
                 return
-            term.beta = 0.7 * term.beta
+            scale *= 0.7
+            term.beta = beta_t + scale * (beta_lp - beta_t)
             term.extent = np.abs(g.V) @ term.beta
-            if np.any(term.beta < term.beta_min):
-                raise InfeasibleSettings(
-                    "the terminal set cannot be both invariant for the nonlinear arm and "
-                    "large enough for the certified disturbance; reduce w_bound or raise "
-                    "kf_bandwidth")
-        raise InfeasibleSettings("the terminal set did not converge to a nonlinear-invariant size")
+        raise InfeasibleSettings(
+            "the terminal set cannot be both invariant for the nonlinear arm and "
+            "large enough for the certified disturbance; reduce w_bound or raise "
+            "kf_bandwidth")
 
     def _make_estimator(self) -> None:
         s, n = self.cfg, self.nv
