@@ -48,6 +48,7 @@ Estimator::Estimator(const EstimatorSpec& spec, PyObject* nominal_model)
   rest_pi0_.resize(static_cast<int>(s.rest.size()));
   piv_.assign(n, 0);
   sc_ = Vec::Ones(p);
+  step_ = Vec::Zero(p);
   col_ = Vec::Zero(s.order);
   for (size_t j = 0; j < s.rest.size(); ++j) rest_pi0_[j] = s.pi_all0[s.rest[j]];
   theta = Vec::Zero(p);
@@ -138,11 +139,18 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
       for (int j = 0; j < p; ++j) G[i * p + j] = PH[j * n + i];
     lu_factor(n, S, piv_.data());
     lu_solve(n, S, piv_.data(), G, p, p);
-    for (int j = 0; j < p; ++j) {                                    // theta += G y
+    for (int j = 0; j < p; ++j) {                                    // step = G y
       double acc = 0.0;
       for (int i = 0; i < n; ++i) acc += G[i * p + j] * y_[i];
-      theta[j] += acc;
+      step_[j] = acc;
     }
+    if (s.block == 2) {  // trust region of the extended RLS: <= 0.1 std per coordinate
+      double over = 0.0;
+      for (int j = 0; j < p; ++j) over = std::max(over, std::abs(step_[j]) / s.std[j]);
+      if (over > 0.1)
+        for (int j = 0; j < p; ++j) step_[j] *= 0.1 / over;
+    }
+    theta += step_;
     for (int a = 0; a < p; ++a)                                      // P -= G PH'
       for (int c = 0; c < p; ++c) {
         double acc = 0.0;
@@ -169,6 +177,8 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
         P(j, i) = v;
       }
     if (s.block == 1 && theta[0] < 0.0) theta.setZero();  // PayloadBlock.constrain
+    if (s.block == 2)                                     // BodyBlock.constrain: the box
+      for (int j = 0; j < p; ++j) theta[j] = std::min(std::max(theta[j], s.lo[j]), s.hi[j]);
     pi_old_ = pi;
     refresh();
     for (int i = 0; i < n; ++i) {

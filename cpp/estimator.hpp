@@ -27,8 +27,9 @@ struct EstimatorSpec {
   // payload block
   RowMat map;       // (10, p)
   Vec pi_nominal;   // (10)
-  // body block
+  // body block: the bodies, the prior std of the coordinates and their box
   std::vector<CholeskyBody> bodies;
+  Vec std, lo, hi;
 };
 
 class Estimator {
@@ -49,7 +50,7 @@ class Estimator {
 
  private:
   std::unique_ptr<Dynamics> dyn_;
-  Vec q_, v_, a_, y_, known_, tmp_n_, pi_old_, rest_pi0_, sc_, col_;
+  Vec q_, v_, a_, y_, known_, tmp_n_, pi_old_, rest_pi0_, sc_, col_, step_;
   std::vector<int> piv_;
   RowMat Yfull_, YS_, H_, PH_, S_, G_;
   double forgetting(const Vec& y);

@@ -244,6 +244,9 @@ Hotpath::Hotpath(nb::dict d) {
       Vec mref = vec(d, "est_m_ref"), len = vec(d, "est_length", mref.size());
       RowMat J_to_pi = mat(d, "est_J_to_pi", 10, 16);
       for (long b = 0; b < mref.size(); ++b) es.bodies.push_back({mref[b], len[b], J_to_pi});
+      es.std = vec(d, "est_std", es.p);
+      es.lo = vec(d, "est_lo", es.p);
+      es.hi = vec(d, "est_hi", es.p);
     }
     inertial_obj_ = nb::borrow(item(d, "inertial_obj"));
     est_ = std::make_unique<Estimator>(es, item(d, "nominal_model").ptr());
@@ -300,6 +303,8 @@ Hotpath::Hotpath(nb::dict d) {
   w_n2_ = Vec::Zero(n);
   w_n3_ = Vec::Zero(n);
   ref_w_ = Vec::Zero(nr);
+  xmid_w_ = Vec::Zero(nx);
+  amid_w_ = Vec::Zero(n);
   w_nxnx_ = RowMat::Zero(nx, nx);
   w_nxnx2_ = RowMat::Zero(nx, nx);
   w_nn_ = RowMat::Zero(n, n);

@@ -52,6 +52,7 @@ class Hotpath {
   // ModelTable rows k .. k + Np (ensure), and one row (for the tests)
   void ensure(long k);
   void compute_row(long m);
+  void compute_row_py(long m);  // compute_row after reading the table's scalars
   void estimator_update(nb::handle x0, nb::handle x1, nb::handle tau);
 
   // diagnostics
@@ -107,7 +108,7 @@ class Hotpath {
   Vec e0_, lfull_, ufull_, lb_, ub_, xsol_, tau_, du0_, xbuf_, params_w_, c_w_;
   RowMat Hs_, Cs_;
   // scratch of compute_row / check_row / the step (sized once)
-  Vec w_nx_, w_nx2_, w_nx3_, w_n_, w_n2_, w_n3_, ref_w_;
+  Vec w_nx_, w_nx2_, w_nx3_, w_n_, w_n2_, w_n3_, ref_w_, xmid_w_, amid_w_;
   RowMat w_nxnx_, w_nxnx2_, w_nn_, w_nxn_, w_nnx_, lu_w_;
   std::vector<int> piv_w_;
   Vec gs_, los_, his_, lbs_, ubs_, warms_;

@@ -133,7 +133,7 @@ NB_MODULE(_hotpath, m) {
       .def("step", &Hotpath::step, nb::arg("t"), nb::arg("x"))
       .def("core", &Hotpath::core, nb::arg("t"), nb::arg("x"))
       .def("ensure", &Hotpath::ensure, nb::arg("k"))
-      .def("compute_row", &Hotpath::compute_row, nb::arg("m"))
+      .def("compute_row", &Hotpath::compute_row_py, nb::arg("m"))
       .def("estimator_update", &Hotpath::estimator_update, nb::arg("x0"), nb::arg("x1"),
            nb::arg("tau"))
       .def("views", &Hotpath::views)

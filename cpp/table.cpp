@@ -83,14 +83,26 @@ void Hotpath::ensure(long k) {
   set_end(std::max(end_, last + 1));
 }
 
+void Hotpath::compute_row_py(long m) {
+  read_table_scalars();
+  if (m < base_ || m + 1 >= ref_end_) throw std::out_of_range("row outside the sampled table");
+  compute_row(m);
+}
+
 void Hotpath::compute_row(long m) {
   // ModelTable._compute(m)
   const int n = n_, nx = nx_;
   const long r = m - base_;
   const double* xr = tab_.xr.data() + r * nx;
-  const double* q = xr;
-  const double* v = xr + n;
-  const double* a = tab_.acc.data() + r * n;
+  // everything at the middle of the sample along the reference (x_mid, a_mid)
+  double* xm = xmid_w_.data();
+  double* am = amid_w_.data();
+  const double* acc = tab_.acc.data() + r * n;
+  for (int i = 0; i < nx; ++i) xm[i] = 0.5 * (xr[i] + xr[nx + i]);
+  for (int i = 0; i < n; ++i) am[i] = 0.5 * (acc[i] + acc[n + i]);
+  const double* q = xm;
+  const double* v = xm + n;
+  const double* a = am;
   double* u = tab_.u.data() + r * n;
   dyn_->rnea(q, v, a, u);
   double* tau_rest = tab_.tau_rest.data() + r * n;
@@ -111,7 +123,7 @@ void Hotpath::compute_row(long m) {
   }
   double *Aq = Aq_.data(), *Av = Av_.data(), *Mi = Minv_w_.data();
   dyn_->aba_derivatives(q, v, u, Aq, Av, Mi);
-  // c = [v; a] - A_l x_r - B_l u (its position part is exactly zero)
+  // c = [v; a] - A_l x_mid - B_l u (its position part is exactly zero)
   double* c = c_w_.data();
   for (int i = 0; i < n; ++i) {
     double ax = 0.0, bu = 0.0;

@@ -145,7 +145,7 @@ def attach(ctrl) -> None:
     if ext is not None:
         reason = unsupported(ctrl)
     if reason is None and want == "auto" and os.environ.get(ENV_DISABLE, "") not in ("", "0"):
-        reason = f"{ENV_DISABLE} is set"
+        return  # asked for: no warning
     if reason is not None:
         if want == "cpp":
             raise ValueError(f"backend='cpp': {reason}")
@@ -274,4 +274,5 @@ def _estimator_spec(est, Ts: float) -> dict:
         d["est_m_ref"] = _f([b.m_ref for b in block.bodies])
         d["est_length"] = _f([b.length for b in block.bodies])
         d["est_J_to_pi"] = _f(block.bodies[0]._J_to_pi)
+        d["est_std"], d["est_lo"], d["est_hi"] = _f(block.std), _f(block._lo), _f(block._hi)
     return d
