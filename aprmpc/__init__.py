@@ -44,8 +44,9 @@ from .sim.metrics import iafv, max_abs_error, rmse, rmse_per_joint
 from .sim.plant import Plant, PlantConfig
 from .sim.runner import run, run_streamed
 from .sim.scenarios import SCENARIOS, Scenario, make_scenario
+from .sim.truth import estimate_truth
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
     "APRMPC",
@@ -88,6 +89,7 @@ __all__ = [
     "as_reference",
     "default_reference",
     "discretize",
+    "estimate_truth",
     "expm",
     "iafv",
     "identify_w_bound",

@@ -174,10 +174,13 @@ def main(argv: list[str] | None = None) -> int:
             parts.append("\nEvery point of every other controller is dominated by an APRMPC "
                          "point (no worse in both).")
     text = "\n".join(parts) + "\n"
+    from aprmpc.records.atomic import atomic_write
+
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(text)
+    atomic_write(doc, lambda f: f.write(text.encode()))
     js.parent.mkdir(parents=True, exist_ok=True)
-    js.write_text(json.dumps({"machine": info, "rows": rows}, indent=1, default=str))
+    blob = json.dumps({"machine": info, "rows": rows}, indent=1, default=str)
+    atomic_write(js, lambda f: f.write(blob.encode()))
     print(text)
     return 0 if verdict == 0 else 1
 

@@ -95,7 +95,8 @@ def call(main, argv: list[str]) -> tuple[int, str, str]:
 def test_track_options_build_or_are_refused_naming_the_option(flags, sets):
     """Random values for every option and random --set keys and values: ``aprmpc track
     --check`` (which builds robot, reference, controller and plant) exits 0, or 2 with one
-    stderr line "aprmpc track: error: ..." that names one of the options given."""
+    stderr line "aprmpc track: error: ..." that names one of the options given; an accepted
+    one prints nothing on stderr but logger warnings."""
     argv = [f"{k}={v}" for k, v in flags.items()]
     for s in sets:
         argv += ["--set", s]
@@ -104,7 +105,9 @@ def test_track_options_build_or_are_refused_naming_the_option(flags, sets):
     lines = err.strip().splitlines()
     if code == 0:
         event("accepted")
-        assert lines == []
+        # an accepted configuration may log warnings (e.g. Np = 1 leaves no room for the
+        # terminal set): each is one logger line, never an error or a traceback
+        assert all(line.startswith("WARNING aprmpc") for line in lines), (argv, err)
         return
     event("refused")
     assert len(lines) == 1 and lines[0].startswith("aprmpc track: error: "), (argv, err)

@@ -269,14 +269,17 @@ def test_long_horizons_start_and_track_on_panda_and_ur10(name, Np, robots):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["three_link", "ur3", "ur5", "xarm7", "z1", "so100",
-                                  "talos_arm", "finger_edu"])
-def test_every_arm_starts_and_enforces_the_terminal_set_after_the_start_up(name, robots):
-    """Issue 9's generality criteria at Np = 10 on the other arms (the first version refused
-    UR10, xArm7, Z1 and SO-100): with default settings APRMPC starts, never falls back or
-    softens, enforces the terminal set from 0.5 s on, and tracks the nominal plant."""
+@pytest.mark.parametrize(("name", "Np"), [
+    ("three_link", 10), ("ur3", 10), ("ur5", 10), ("xarm7", 10), ("z1", 10), ("so100", 10),
+    ("talos_arm", 10), ("finger_edu", 10), ("xarm7", 5), ("z1", 5), ("talos_arm", 5)])
+def test_every_arm_starts_and_enforces_the_terminal_set_after_the_start_up(name, Np, robots):
+    """Issue 9's generality criteria on the other arms (the first version refused UR10,
+    xArm7, Z1 and SO-100; at Np = 5 the ancillary loop's default bandwidth rises so it
+    contracts by e over the horizon, or the xArm7, Z1 and TALOS arm were refused): with
+    default settings APRMPC starts, never falls back or softens, enforces the terminal set
+    from 0.5 s on, and tracks the nominal plant."""
     robot = robots[name] if name in robots else aprmpc.load_robot(name)
-    ctrl = APRMPC(robot, aprmpc.default_reference(robot), TS)
+    ctrl = APRMPC(robot, aprmpc.default_reference(robot), TS, Np=Np)
     rec = run_plant(ctrl, duration=2.0)
     late = rec.t >= 0.5
     assert rec.meta["status"] == "complete"

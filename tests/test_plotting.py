@@ -139,3 +139,57 @@ def test_import_aprmpc_loads_neither_matplotlib_nor_meshcat():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+@pytest.fixture(scope="module")
+def payload_run():
+    """APRMPC on the paper's arm picking up its payload at 3 s (4 s run), with the truth."""
+    import aprmpc
+
+    robot = aprmpc.load_robot("three_link")
+    ctrl = aprmpc.APRMPC(robot, aprmpc.default_reference(robot))
+    plant = aprmpc.Plant(robot, aprmpc.make_scenario("payload_pickup", robot).config)
+    rec = aprmpc.run(ctrl, plant, 4.0)
+    return rec, aprmpc.estimate_truth(ctrl, plant, rec.t)
+
+
+def test_estimate_truth_is_the_payload_schedule(payload_run):
+    rec, truth = payload_run
+    assert truth.shape == (len(rec.t), 1)
+    assert np.all(truth[rec.t < 2.999] == 0.0)
+    np.testing.assert_allclose(truth[rec.t >= 3.001], 3.0)
+
+
+def test_plot_estimate_writes_a_png_with_estimate_and_truth(payload_run, tmp_path):
+    from aprmpc.viz.plotting import plot_estimate
+
+    rec, truth = payload_run
+    fig = plot_estimate(rec, truth, tmp_path / "estimate.png")
+    assert (tmp_path / "estimate.png").read_bytes()[:8] == PNG_SIGNATURE
+    (ax,) = fig.axes
+    labels = [line.get_label() for line in ax.get_lines()]
+    assert labels == ["payload: estimate", "payload: truth"]
+    assert ax.get_ylabel() == "mass [kg]"
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), rec.extras["mass_estimate"][:, 0])
+
+
+def test_plot_estimate_refuses_a_record_without_an_estimate(payload_run):
+    from aprmpc.viz.plotting import plot_estimate
+
+    rec, truth = payload_run
+    with pytest.raises(ValueError, match="mass_estimate"):
+        plot_estimate(make_record())
+    with pytest.raises(ValueError, match="truth must have shape"):
+        plot_estimate(rec, truth[:-1])
+
+
+def test_estimate_truth_of_adapted_links_and_refusal():
+    import aprmpc
+
+    robot = aprmpc.load_robot("three_link")
+    ref = aprmpc.default_reference(robot)
+    plant = aprmpc.Plant(robot, aprmpc.PlantConfig(mass_scale={3: 1.5}))
+    truth = aprmpc.estimate_truth(aprmpc.APRMPC(robot, ref, adapt="last"), plant, [0.0, 1.0])
+    np.testing.assert_allclose(truth, [[15.0], [15.0]])
+    with pytest.raises(ValueError, match="physical"):
+        aprmpc.estimate_truth(aprmpc.LinearMPC(robot, ref), plant, [0.0])

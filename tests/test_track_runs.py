@@ -94,7 +94,10 @@ def _same_config(toml_doc: dict, cfg: dict) -> bool:
 
 def test_rerun_from_a_record_reproduces_the_torques_exactly(tmp_path):
     """APRMPC on the disturbed plant with options set by --set, rerun from its record in a
-    new process, applies bit-identical torques and reaches bit-identical states."""
+    new process, applies the same torques and reaches the same states to round-off.
+
+    Not bit for bit: ProxQP's and OpenBLAS's SIMD kernels take alignment-dependent paths, and
+    the CI machine gave last-bit differences (1e-13 relative) between two processes."""
     first = track("--controller", "aprmpc", "--duration", "1.0", "--seed", "3",
                   "--set", "controller.bias_bandwidth=12", "--set", "plant.payload_mass=1.5",
                   "--set", "scenario.mass_factor=1.3", "--out", "runs", "--name", "orig",
@@ -106,10 +109,11 @@ def test_rerun_from_a_record_reproduces_the_torques_exactly(tmp_path):
     a = aprmpc.load_record(tmp_path / "runs" / "orig")
     b = aprmpc.load_record(tmp_path / "runs" / "rerun")
     assert len(a) == len(b) == 100
-    assert a.u.tobytes() == b.u.tobytes()
-    assert a.x_true.tobytes() == b.x_true.tobytes()
-    assert a.extras["bias_estimate"].tobytes() == b.extras["bias_estimate"].tobytes()
-    assert a.extras["mass_estimate"].tobytes() == b.extras["mass_estimate"].tobytes()
+    for name, x, y in (("u", a.u, b.u), ("x_true", a.x_true, b.x_true),
+                       ("bias_estimate", a.extras["bias_estimate"], b.extras["bias_estimate"]),
+                       ("mass_estimate", a.extras["mass_estimate"], b.extras["mass_estimate"])):
+        scale = float(np.max(np.abs(x))) + 1e-12
+        assert np.max(np.abs(x - y)) <= 1e-8 * scale, name
     assert a.meta["config"] == b.meta["config"]
     assert a.meta["config"]["controller"]["bias_bandwidth"] == 12
     assert a.meta["versions"]["aprmpc"] == aprmpc.__version__

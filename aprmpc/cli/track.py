@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"sampling time [s] (default: {d.Ts:g})")
     g.add_argument("--Np", type=int, metavar="N", help="MPC horizon (controller.Np)")
     g.add_argument("--lam", type=float, metavar="L",
-                   help="APRMPC estimator gain λ (controller.lam)")
+                   help="λ of the paper's eq.-16 law (controller.lam; used with "
+                   "--set controller.estimator=\"paper\")")
     g.add_argument("--seed", type=int, metavar="N",
                    help=f"seed of the scenario's random torque (default: {d.seed})")
     g.add_argument("--start", choices=("rest", "reference"),

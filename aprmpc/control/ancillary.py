@@ -31,6 +31,16 @@ from __future__ import annotations
 import numpy as np
 
 
+def default_bandwidth(Np: int, Ts: float, floor: float = 20.0) -> float:
+    """Default ``ω₁`` [rad/s] of the ancillary loop: ``floor``, or ``1/((Np − 1) T_s)`` when
+    larger, so the loop contracts a disturbance by at least ``e`` before it reaches the
+    terminal set (the terminal set must absorb ``|Λ|^{Np−1}`` of it: with 20 rad/s at
+    ``Np = 5``, ``T_s = 10 ms`` that is 0.45 of it, and on the xArm7, Z1 and TALOS arm no
+    box is then both invariant for the nonlinear arm and large enough)."""
+    span = (int(Np) - 1) * float(Ts)
+    return float(floor) if span <= 0 else max(float(floor), 1.0 / span)
+
+
 class InertiaShapedGain:
     """Design of the ancillary gain for ``n`` joints at sampling time ``Ts``.
 

@@ -44,7 +44,7 @@ from .._validation import broadcast_vector
 from ..exceptions import InfeasibleSettings
 from ..model.inertial import set_body_parameters
 from ..model.reference import ProjectedReference
-from .ancillary import InertiaShapedGain
+from .ancillary import InertiaShapedGain, default_bandwidth
 from .condensed_qp import INF, CondensedQP, QPSettings
 from .controller import Controller
 from .estimator import GradientEstimator
@@ -115,7 +115,9 @@ class MPCSettings:
     w_torque : float or array_like or None
         A torque box [N·m] to use instead, mapped to accelerations over the reference.
     kf_bandwidth, kf_ratio : float
-        Poles ``ω₁`` [rad/s] and ``ω₂ = ratio·ω₁`` of the ancillary closed loop.
+        Poles ``ω₁`` [rad/s] and ``ω₂ = ratio·ω₁`` of the ancillary closed loop; None:
+        :func:`~aprmpc.control.ancillary.default_bandwidth` (20 rad/s, more for horizons
+        shorter than 50 ms so the loop contracts by ``e`` over the horizon).
     terminal_constraint : bool
         Constrain the last predicted error to the terminal set.
     terminal_weight : {"ancillary", "lqr"}
@@ -179,7 +181,7 @@ class MPCSettings:
     tube: bool = True
     w_bound: float | np.ndarray | None = None
     w_torque: float | np.ndarray | None = None
-    kf_bandwidth: float = 20.0
+    kf_bandwidth: float | None = None
     kf_ratio: float = 2.0
     terminal_constraint: bool = True
     terminal_weight: str = "ancillary"
@@ -209,7 +211,10 @@ class MPCSettings:
         if self.terminal_weight not in ("ancillary", "lqr"):
             raise ValueError("terminal_weight must be 'ancillary' or 'lqr', "
                              f"got {self.terminal_weight!r}")
-        for name in ("kf_bandwidth", "theta_radius", "x_scale_q", "x_scale_v", "u_scale",
+        if self.kf_bandwidth is not None and not (np.isfinite(self.kf_bandwidth)
+                                                  and self.kf_bandwidth > 0):
+            raise ValueError(f"kf_bandwidth must be > 0, got {self.kf_bandwidth}")
+        for name in ("theta_radius", "x_scale_q", "x_scale_v", "u_scale",
                      "param_memory", "change_memory", "bias_bandwidth", "certify_horizon",
                      "projection_blend", "terminal_position", "v_limit_share", "refresh_tol"):
             val = getattr(self, name)
@@ -281,7 +286,9 @@ class RobustAdaptiveMPC(Controller):
         self.R = np.diag(r / Mii**2 if s.r_per_inertia else r)
         if np.any(np.diag(self.Q) < 0):
             raise ValueError("q_weight, v_weight must be >= 0")
-        self.gain = InertiaShapedGain(n, self.Ts, s.kf_bandwidth, s.kf_ratio)
+        self.kf_bandwidth = (default_bandwidth(self.Np, self.Ts) if s.kf_bandwidth is None
+                             else float(s.kf_bandwidth))
+        self.gain = InertiaShapedGain(n, self.Ts, self.kf_bandwidth, s.kf_ratio)
         self.qp = None  # built by the first certification (its rows depend on it)
         self.x_lo = np.concatenate([robot.q_min + s.q_limit_margin, -s.v_limit_share * robot.v_max])
         self.x_hi = np.concatenate([robot.q_max - s.q_limit_margin, s.v_limit_share * robot.v_max])
@@ -489,13 +496,20 @@ class RobustAdaptiveMPC(Controller):
         hN = self.hx[Np]
         bias_t = self.bias_term * (s.estimator in ("physical", "bias"))
         rows = []
+        from ..model.integrate import rk4_sample
+
+        data = self.model.createData()
         for smp in samples:
             xr, K = smp["xr"], smp["K"]
             ut = smp["u_tight"] + np.abs(K @ g.V) @ self.eps
             raw_u = self.tau_max - np.abs(smp["u"] + smp["v_term"])
             raw_v = self.x_hi[n:] - np.abs(xr[n:])
-            rows.append((smp, raw_u, raw_v, raw_u - ut - bias_t, raw_v - hN[n:],
-                         np.abs(g.V_inv @ smp["D_res"])))
+            # the terminal law's one-step residual along the reference, of the linear rows
+            # and of the arm itself (they differ at O(Ts³): the invariance must hold for both)
+            d_nl = rk4_sample(self.model, data, xr, smp["u"] + smp["v_term"], self.Ts) \
+                - smp["xr_next"]
+            dz = np.maximum(np.abs(g.V_inv @ smp["D_res"]), np.abs(g.V_inv @ d_nl))
+            rows.append((smp, raw_u, raw_v, raw_u - ut - bias_t, raw_v - hN[n:], dz))
         raw_u, raw_v, tight_u, tight_v, dz = (np.array([r[i] for r in rows]) for i in range(1, 6))
         for kind, raw, tight in (("torque", raw_u, tight_u), ("velocity", raw_v, tight_v)):
             # a joint whose reference stays inside the limits must stay inside after the
@@ -996,6 +1010,7 @@ class RobustAdaptiveMPC(Controller):
                 cfg[key] = val.tolist()
         term = self.terminal
         return {**super().settings(), **cfg, "a_bar": self.a_bar.tolist(),
+                "kf_bandwidth_used": self.kf_bandwidth,
                 "adapted_joints": list(self._adapt_ids),
                 "tube_state_tightening_inf": (self.hx[-1].tolist()),
                 "terminal_beta": None if term is None else term.beta.tolist(),

@@ -18,7 +18,7 @@ from ..records.record import RunRecord
 if TYPE_CHECKING:  # matplotlib is imported by the functions only
     from matplotlib.figure import Figure
 
-__all__ = ["plot_record", "plot_records"]
+__all__ = ["plot_estimate", "plot_record", "plot_records"]
 
 COLUMNS = (
     ("joint position", "q{j} [rad]"),
@@ -165,6 +165,57 @@ def plot_records(records: dict[str, RunRecord], path: str | Path | None = None,
             drawn_refs.append(ref)
         _draw(axes, rec, color=colors[i % len(colors)], label=str(label), draw_ref=new_ref)
     _legends(axes)
+    if path is not None:
+        _save(fig, path)
+    return fig
+
+
+def plot_estimate(record: RunRecord, truth: np.ndarray | None = None,
+                  path: str | Path | None = None, title: str | None = None) -> Figure:
+    """Plot an adaptive run's mass estimate [kg] against time [s], with the truth.
+
+    Parameters
+    ----------
+    record : RunRecord
+        A run of a physically adaptive MPC (``extras["mass_estimate"]``, shape (K, m)).
+    truth : ndarray, shape (K, m), optional
+        The true values at the record's times (:func:`aprmpc.sim.truth.estimate_truth`),
+        drawn dashed.
+    path : str or Path, optional
+        Write the figure there as a PNG, atomically.
+    title : str, optional
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    _check(record, "record")
+    est = record.extras.get("mass_estimate")
+    if est is None:
+        raise ValueError("record has no mass_estimate (run a physically adaptive MPC: "
+                         "estimator='physical')")
+    est = np.asarray(est, dtype=float).reshape(len(record.t), -1)
+    if truth is not None:
+        truth = np.asarray(truth, dtype=float)
+        if truth.ndim == 1 and truth.size == est.shape[0]:
+            truth = truth[:, None]
+        if truth.shape != est.shape:
+            raise ValueError(f"truth must have shape {est.shape}, got {truth.shape}")
+    fig = Figure(figsize=(8.0, 3.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    t = np.asarray(record.t, dtype=float)
+    for j in range(est.shape[1]):
+        color = f"C{j}"
+        name = "payload" if est.shape[1] == 1 else f"link {j + 1}"
+        ax.plot(t, est[:, j], color=color, linewidth=1.4, label=f"{name}: estimate")
+        if truth is not None:
+            ax.plot(t, truth[:, j], color=color, linestyle="--", linewidth=1.0,
+                    label=f"{name}: truth")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("mass [kg]")
+    ax.grid(True, linewidth=0.4, alpha=0.5)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title if title is not None else _default_title(record), fontsize="medium")
     if path is not None:
         _save(fig, path)
     return fig
