@@ -28,9 +28,9 @@ DOC = ROOT / "docs" / "REPRODUCTION.md"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 TABLE_COLUMNS = {
-    "table2": ["lambda", "joint", "paper_rmse", "ours_rmse_tail", "ours_rmse_whole",
-               "ratio_tail_to_paper"],
-    "table2_disturbed": ["lambda", "joint", "ours_rmse_tail", "ours_rmse_whole"],
+    "table2": ["controller", "lambda", "joint", "paper_rmse", "ours_rmse_tail",
+               "ours_rmse_whole", "ratio_tail_to_paper"],
+    "table2_disturbed": ["controller", "lambda", "joint", "ours_rmse_tail", "ours_rmse_whole"],
     "sec53": ["controller", "paper_bounds", "paper_max_abs", "ours_min", "ours_max",
               "ours_max_abs", "ours_min_tail", "ours_max_tail", "ours_max_abs_tail"],
     "table3": ["controller", "paper_rmse", "ours_rmse_tail", "ours_rmse_whole", "paper_iafv",
@@ -110,7 +110,9 @@ def test_quick_run_files(quick_run):
         assert (out / f"{name}.md").read_text().count("\n|") >= len(rows)
     with open(out / "table2.csv", newline="") as fh:
         t2 = list(csv.DictReader(fh))
-    assert {float(r["lambda"]) for r in t2} == set(paper.LAMBDAS)
+    law = paper.CONTROLLER_LABELS[paper.PAPER_LAW]
+    assert {float(r["lambda"]) for r in t2 if r["controller"] == law} == set(paper.LAMBDAS)
+    assert [r["lambda"] for r in t2 if r["controller"] != law] == ["", "", ""]  # the default
     assert all(float(r["ours_rmse_tail"]) > 0 for r in t2)
     assert {r["paper_rmse"] for r in t2 if r["lambda"] == "0.01"} == {
         repr(v) for v in paper.PAPER_RESULTS["table2"][0.01]}
@@ -146,12 +148,12 @@ def test_markdown_is_generated_from_json(quick_run, script):
             assert (out / f"{name}.md").read_text().strip() == body.strip()
     # change one number of the JSON: the table, and the verdict built on it, follow
     changed = copy.deepcopy(results)
-    key = next(k for k, r in changed["runs"].items() if r["controller"] == "aprmpc"
+    key = next(k for k, r in changed["runs"].items() if r["controller"] == paper.PAPER_LAW
                and r["scenario"]["name"] == "nominal" and r["lam"] == 0.5)
     changed["runs"][key]["metrics"]["rmse_tail_per_joint"][0] = 1.234e-9
     new = script.render_blocks(changed)
     assert new["table2"] != blocks["table2"]
-    assert "| 0.5 | 1 | 8.74e-04 | 1.23e-09 |" in new["table2"]
+    assert "| APRMPC (paper's law) | 0.5 | 1 | 8.74e-04 | 1.23e-09 |" in new["table2"]
     assert "1.23e-09" not in blocks["table2"]
     claim = "λ = 0.01 gives the lowest RMSE on every joint, no disturbance"
     v = next(v for v in script.build_verdicts(script.build_tables(changed))
@@ -198,8 +200,9 @@ def test_docs_markers_and_prose_numbers(script):
 
 def test_paper_settings_are_complete():
     """Every MPC field and the QP's accuracy are written down in aprmpc/paper/experiments.py."""
-    mpc_fields = {f.name for f in dataclasses.fields(MPCSettings)} - {"adaptive", "tube", "qp"}
+    mpc_fields = {f.name for f in dataclasses.fields(MPCSettings)} - {"qp", "backend"}
     assert mpc_fields == set(paper.MPC_OPTIONS)
+    assert paper.MPC_OPTIONS["Np"] == 10 and paper.MPC_OPTIONS["lam"] == 0.01  # the paper's
     # the solver's accuracy is chosen; its exact speed-ups follow the library's defaults
     assert set(paper.QP_OPTIONS) <= {f.name for f in dataclasses.fields(QPSettings)}
     assert {"eps_abs", "max_iter"} <= set(paper.QP_OPTIONS)
@@ -212,4 +215,92 @@ def test_paper_settings_are_complete():
                                        max(paper.GRID["mass_factor"]))
     assert np.all(peak < robot.tau_max)
     keys = [s.key for lst in paper.main_specs().values() for s in lst]
-    assert len(set(keys)) == 3 + 3 + 5 + 5 - 2  # λ = 0.01 runs shared with the comparisons
+    # Table 2: 3 λ of the paper's law + the default APRMPC, per scenario; §5.3/Table 3: 7
+    # controllers per scenario, of which the paper's law at λ = 0.01 and the default APRMPC
+    # are Table 2's runs
+    assert len(set(keys)) == 4 + 4 + 7 + 7 - 4
+
+
+def test_controllers_of_the_reproduction_are_what_the_settings_say():
+    """Each controller of the reproduction is built with the settings it claims: APRMPC with
+    the physical estimator and the written-out W, its paper-law variant with eq. 16 and the
+    run's λ, MPC without estimator and tube, offset-free MPC with the bias alone."""
+    import aprmpc
+    from aprmpc.control.estimator import GradientEstimator
+
+    robot, ref = aprmpc.load_robot(paper.ROBOT), aprmpc.PaperReference()
+
+    def build(name, lam=None):
+        return aprmpc.make_controller(paper.FACTORY[name], robot, ref, paper.TS,
+                                      **paper.controller_options(name, lam))
+
+    a = build("aprmpc")
+    assert a.cfg.estimator == "physical" and a.cfg.tube and a.inertial is not None
+    assert np.allclose(a.a_bar, paper.W_BOUND)
+    law = build(paper.PAPER_LAW, 0.5)
+    assert law.cfg.estimator == "paper" and law.cfg.lam == 0.5
+    assert isinstance(law.estimator, GradientEstimator) and law.inertial is None
+    m, o = build("mpc"), build("ofmpc")
+    assert (m.cfg.estimator, m.cfg.tube, m.estimator, m.inertial) == ("none", False, None, None)
+    assert (o.cfg.estimator, o.cfg.tube) == ("bias", False) and o.inertial.block is None
+    assert type(m).__name__ == "LinearMPC" and type(o).__name__ == "OffsetFreeMPC"
+    with pytest.raises(ValueError, match="lam applies"):
+        paper.controller_options("aprmpc", 0.1)
+
+
+def test_a_setting_that_leaves_the_library_default_is_reported(monkeypatch):
+    """settings.json lists every MPC field whose value is not the library's default."""
+    import aprmpc
+
+    robot = aprmpc.load_robot(paper.ROBOT)
+    monkeypatch.setitem(paper.MPC_OPTIONS, "r_weight", 1.2345e-4)
+    monkeypatch.setitem(paper.MPC_OPTIONS, "w_bound", (1.0, 1.0, 1.0))
+    diff = paper.library_default_differences(robot)
+    assert diff["r_weight"]["reproduction"] == 1.2345e-4
+    assert diff["w_bound"]["reproduction"] == [1.0, 1.0, 1.0]
+    assert paper.settings(robot, aprmpc.PaperReference())["derived"][
+        "library_default_differences"] == diff
+
+
+def test_an_interrupted_reproduction_resumes_where_it_stopped(tmp_path):
+    """SIGINT the --quick reproduction (on a one-worker LocalCluster) once a few runs are
+    in its dataset: it exits 130 keeping them; the same command again runs only the rest,
+    says how many it took over, and every run has exactly one row."""
+    import signal
+    import time
+
+    import pyarrow.parquet as pq
+
+    from aprmpc.campaign import dataset
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(SCRIPT), "--quick", "--no-grid", "--out", str(out),
+           "--no-docs", "--workers", "1"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, stdin=subprocess.DEVNULL)
+
+    def rows():
+        folders = list((out / "runs").glob("*/"))
+        return dataset.finished_ids(folders[0]) if folders else set()
+
+    end = time.monotonic() + 240
+    while len(rows()) < 3 and time.monotonic() < end and proc.poll() is None:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    output, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, output
+    assert "run the same command again to resume" in output
+    first = rows()
+    n = len({s.key for lst in paper.main_specs(paper.QUICK["duration"]).values() for s in lst})
+    assert 3 <= len(first) < n, (len(first), n)
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert f"resume: {len(first)} of {n} runs already in" in done.stdout
+    folder = next((out / "runs").glob("*/"))
+    raw = sum(len(pq.read_table(p, columns=["run_id"])) for p in dataset.parts(folder))
+    assert raw == n and rows() >= first
+    results = json.loads((out / "results.json").read_text())
+    assert results["meta"]["n_runs"] == n and results["meta"]["resumed_runs"] == len(first)
+    assert not results["meta"]["failed_runs"]
+    assert all((out / f"{name}.png").is_file() for name in FIGURES[:10])

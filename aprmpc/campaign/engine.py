@@ -15,9 +15,10 @@ whose worker died repeatedly (dask retries it elsewhere first) gives ``"worker_d
 Ctrl-C or SIGTERM the finished results are written before the call returns with
 :class:`CampaignInterrupted`; only the runs in flight are lost.
 
-``scripts/reproduce_paper.py`` can adopt it as
-``map_runs(paper.simulate_row, {spec.key: spec for spec in todo}, workers=jobs)`` (with
-``out=None`` the results come back in memory, nothing is written).
+The campaigns (:func:`aprmpc.campaign.run_campaign`) and the paper's reproduction
+(:func:`aprmpc.paper.execution.run_all`, ``map_runs(simulate_row, {spec.key: spec},
+out=OUT/runs/<settings hash>)``) both run on it; with ``out=None`` the results come back
+in memory, nothing is written.
 """
 
 from __future__ import annotations

@@ -13,11 +13,12 @@ import json
 import math
 import os
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
 
-from .common import EXIT_FAILURE, EXIT_OK, UsageError, make_parser, run_main, say
+from .common import EXIT_FAILURE, EXIT_OK, Failure, UsageError, make_parser, run_main, say
 
 PROG = "aprmpc reproduce"
 DEFAULT_OUT = Path("reproduction")
@@ -27,25 +28,35 @@ Runs the three-link arm with the paper's settings (Ts = 0.01 s, Np = 10, the sec
 reference, PID 107/50/10) and the choices of aprmpc/paper/experiments.py for everything
 the paper leaves open:
 
-  5.2  APRMPC with lambda in {0.5, 0.1, 0.01}, no disturbance: Table 2, Figure 4 (and the
+  5.2  APRMPC with the paper's estimator (eq. 16) and lambda in {0.5, 0.1, 0.01}, no
+       disturbance, and the default APRMPC for reference: Table 2, Figure 4 (and the
        same sweep under the disturbed scenario, which the paper does not have);
   5.3  APRMPC, MPC, PID without disturbance: Figures 5, 6, 7, joint-3 error ranges;
   5.4  the same under the "disturbed" scenario: Figures 8, 9, 10, Table 3;
-  Table 3 again with the fair PID and computed torque added;
+  Table 3 again with APRMPC on the paper's law, offset-free MPC, the fair PID and
+  computed torque added;
   a sensitivity grid of the Table 3 ranking over disturbance amplitude and payload mismatch.
 
-Writes into --out (default reproduction/): settings.json, results.json, REPORT.md, a CSV
-and a markdown file per table, a PNG per figure with its data as CSV under data/, and the
-run records under records/. With --docs (the default in a source checkout when --out is
-not given and --quick is not set) it copies the PNGs to docs/figures/ and rewrites the
-generated blocks of docs/REPRODUCTION.md.
+The runs go through the sweep engine of the campaigns (aprmpc.campaign.map_runs): an
+embedded dask LocalCluster (--workers, default one per core; 0 runs them in this
+process) or an existing cluster (--scheduler tcp://HOST:8786). Each finished run is a row
+of the Parquet dataset OUT/runs/<settings hash>/, so an interrupted reproduction, run
+again with the same command, resumes where it stopped (--fresh runs everything again).
 
-Exit codes: 0 every run completed, 1 some run did not, 2 usage error.
+Writes into --out (default reproduction/): settings.json, results.json, REPORT.md, a CSV
+and a markdown file per table, a PNG per figure with its data as CSV under data/, the
+run records under records/ and the dataset under runs/. With --docs (the default in a
+source checkout when --out is not given and --quick is not set) it copies the PNGs to
+docs/figures/ and rewrites the generated blocks of docs/REPRODUCTION.md.
+
+Exit codes: 0 every run completed, 1 some run did not, 2 usage error, 130 interrupted
+(the finished runs are kept for the next invocation).
 """
 
 EXAMPLES = """
 aprmpc reproduce                          # full run; in a checkout also updates docs/
-aprmpc reproduce --quick --out /tmp/repro
+aprmpc reproduce --quick --out /tmp/repro --workers 0
+aprmpc reproduce --scheduler tcp://10.0.0.5:8786
 aprmpc reproduce --regenerate             # re-render the markdown from results.json
 """
 
@@ -75,8 +86,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="short runs and a 2 x 2 grid (what the tests run)")
     p.add_argument("--no-grid", action="store_true", help="skip the sensitivity grid")
-    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), metavar="N",
-                   help="worker processes (default: min(2, CPUs)); 1 runs in this process")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes of the embedded dask cluster (default: one per "
+                        "core); 0 runs in this process")
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="address of an existing dask scheduler (tcp://HOST:8786) instead of "
+                        "the embedded cluster")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every run again: remove OUT/runs/<settings hash>/ first "
+                        "(default: resume, skipping the runs already there)")
     p.add_argument("--seed", type=int, default=paper.SEED, metavar="N",
                    help="scenario seed (default 0)")
     docs = p.add_mutually_exclusive_group()
@@ -92,8 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _run(args: argparse.Namespace, argv: list[str], command: str) -> int:
     import aprmpc
+    from aprmpc.campaign.engine import CampaignInterrupted
     from aprmpc.paper import experiments as paper
-    from aprmpc.paper.execution import run_all
+    from aprmpc.paper.execution import run_all, runs_folder, settings_hash
     from aprmpc.paper.figures import make_figures
     from aprmpc.paper.outputs import update_docs, write_outputs
     from aprmpc.paper.queries import run_summary
@@ -130,8 +149,10 @@ def _run(args: argparse.Namespace, argv: list[str], command: str) -> int:
                       ("--grid-duration", grid["duration"] if grid else 1.0)):
         if not (math.isfinite(val) and 4 * paper.TS <= val <= 1e5):
             raise UsageError(f"{name} must be between {4 * paper.TS:g} s and 1e5 s, got {val}")
-    if not 1 <= args.jobs <= 256:
-        raise UsageError(f"--jobs must be between 1 and 256, got {args.jobs}")
+    if args.workers is not None and not 0 <= args.workers <= 256:
+        raise UsageError(f"--workers must be between 0 and 256, got {args.workers}")
+    if args.scheduler and args.workers is not None:
+        raise UsageError("--workers applies to the embedded cluster, not to --scheduler")
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -147,14 +168,34 @@ def _run(args: argparse.Namespace, argv: list[str], command: str) -> int:
                                       for k, v in grid.items()}
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "settings.json", json.dumps(settings, indent=2) + "\n")
+    workers = args.workers if args.scheduler else (
+        args.workers if args.workers is not None else os.cpu_count() or 1)
+    where = (args.scheduler or (f"{workers} local worker process(es)" if workers
+                                else "this process"))
     say(args, f"reproduce_paper: {paper.ROBOT}, Ts = {paper.TS} s, Np = {paper.NP}, runs of "
               f"{duration:g} s" + (f", grid runs of {grid['duration']:g} s" if grid else "")
-              + f", {args.jobs} worker(s); settings in {out / 'settings.json'}")
+              + f", on {where}; settings in {out / 'settings.json'}")
 
     specs = paper.main_specs(duration, args.seed)
     if grid is not None:
         specs["grid"] = paper.grid_specs(grid, args.seed)
-    res = run_all(specs, args.jobs)
+    digest = settings_hash()
+    if args.fresh:
+        shutil.rmtree(runs_folder(out, digest), ignore_errors=True)
+    try:
+        res, info = run_all(specs, workers=workers, scheduler=args.scheduler, out=out,
+                            digest=digest, print_fn=lambda line: say(args, line))
+    except CampaignInterrupted as exc:
+        print(f"{PROG}: interrupted after {len(exc.results)} more run(s); the finished runs "
+              f"are kept in {runs_folder(out, digest)}: run the same command again to resume",
+              file=sys.stderr)
+        raise KeyboardInterrupt from None
+    raised = {k: r for k, r in res.items() if r["metrics"] is None}
+    if raised:
+        first = {k: (r["exception"].strip().splitlines() or [""])[0] for k, r in raised.items()}
+        raise Failure(f"{len(raised)} run(s) raised and give no numbers ("
+                      + "; ".join(f"{k}: [{r['status']}] {first[k]}" for k, r in raised.items())
+                      + "); after fixing the cause, run again with --fresh")
     spec_of = {s.key: s for lst in specs.values() for s in lst}
     for lst in specs.values():  # the kept version of a spec wins
         for s in lst:
@@ -174,7 +215,8 @@ def _run(args: argparse.Namespace, argv: list[str], command: str) -> int:
                  "duration": duration, "quick": bool(args.quick),
                  "grid": grid and {k: list(v) if isinstance(v, tuple) else v
                                    for k, v in grid.items()},
-                 "jobs": args.jobs, "seed": args.seed, "n_runs": len(res),
+                 "workers": where, "seed": args.seed, "n_runs": len(res),
+                 "resumed_runs": info["resumed"], "settings_hash": digest,
                  "versions": package_versions(), "git": git_info(), "wall_time_s": 0.0,
                  "failed_runs": failed},
         "settings": settings,

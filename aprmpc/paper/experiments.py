@@ -8,11 +8,12 @@ live here:
 * **Given by the paper** (:data:`GIVEN`): the arm of Table 1, the reference of §5.1,
   ``Ts = 0.01 s``, ``Np = 10``, the λ values of §5.2, ``λ = 0.01`` for §5.3-5.4 and the PID
   gains 107/50/10.
-* **Chosen here** (:data:`CHOSEN`): everything else — Q, R, constraint sets, the tube's
-  disturbance set, the ancillary gain, the estimator's scaling, the disturbance and model
-  mismatch of §5.4, the start state, the run length, the tail window, the seed, the extra
-  baselines' gains. :func:`settings` returns both, JSON-ready, with the reason for each
-  choice.
+* **Chosen here** (:data:`CHOSEN`): everything else — every other field of the MPC's
+  settings (:data:`MPC_OPTIONS`: the library's defaults, written out), the controllers built
+  on them (:data:`VARIANTS`: APRMPC, APRMPC with the paper's estimator, MPC, offset-free
+  MPC), the disturbance and model mismatch of §5.4, the start state, the run length, the
+  tail window, the seed, the extra baselines' gains. :func:`settings` returns both,
+  JSON-ready, with the reason for each choice.
 * **The paper's reported numbers** (:data:`PAPER_RESULTS`), to print beside ours.
 
 :class:`RunSpec` describes one closed-loop run and :func:`simulate` executes it (a
@@ -68,6 +69,8 @@ GIVEN = {
     "lambda": LAMBDA,
     "pid_gains": dict(PID_GAINS),
     "mpc_baseline": "the same settings as APRMPC (§5.3), without adaptation and without tube",
+    "estimator": "eq. 16: gradient law on [A B] with gain lambda (APRMPC with "
+                 "estimator = 'paper' here)",
     "rmse": "sqrt(1/(nT) sum_i sum_t (q_i - q_r,i)^2) over joints and samples "
             "(the paper's text says y is the angular velocity; we use the joint angle, "
             "as its tables are in rad)",
@@ -80,29 +83,73 @@ TAIL_FRACTION = 0.5   #: the "tail" metrics use t >= TAIL_FRACTION * duration
 SEED = 0              #: seed of the disturbed scenario's random torque
 START = "rest"        #: x0 = [q_r(0); 0]: at rest on the reference's start position
 
-#: Every field of :class:`aprmpc.control.mpc.MPCSettings` the reproduction uses, spelled out so a
-#: change of the library's defaults does not silently change the reproduction.
+#: Half-widths of the tube's W [rad/s²], spelled out: the library's default for this arm
+#: (aprmpc.control.tube.default_w_bound), 2 % of each joint's 500 N m limit over its inertia
+#: M_ii at the home configuration q = 0 (Table 1's arm: 59.65, 59.625, 10/3 kg m^2), capped
+#: at 2 rad/s^2.
+W_BOUND = tuple(min(2.0, 0.02 * 500.0 / m) for m in (59.65, 59.625, 10.0 / 3.0))
+
+#: Every field of :class:`aprmpc.control.mpc.MPCSettings` (but ``qp``) with the value the
+#: reproduction uses for APRMPC, spelled out so a change of the library's defaults does not
+#: silently change the reproduction. Given by the paper: ``Np`` and ``lam``; everything else
+#: is the library's default at the time of writing (settings.json lists any field where the
+#: installed library's default now differs, "derived.library_default_differences").
 MPC_OPTIONS = {
     "Np": NP,
-    "q_weight": 1e4,        # Q on position errors [1/rad^2]
-    "v_weight": 1e2,        # Q on velocity errors [s^2/rad^2]
-    "r_weight": 1e-4,       # R on du = u - u_ff [1/(N m)^2]
-    "lam": LAMBDA,
-    "bias_gain": 0.5,
-    "theta_radius": 0.5,
-    "bias_bound": 0.5,
-    "x_scale_q": 0.01,
-    "x_scale_v": 0.1,
-    "u_scale": 0.1,
-    "w_bound": 0.02,        # tube's W: 2 % of each torque limit (10 N m on this arm)
-    "w_relative": True,
-    "feedback": "velocity",  # the paper's K_f = [0 | diag(k1, k2, k3)]
-    "kf_bandwidth": 20.0,   # k_i = -J_i * 20 rad/s
+    "q_weight": 1e4,          # Q on position errors [1/rad^2]
+    "v_weight": 1e2,          # Q on velocity errors [s^2/rad^2]
+    "r_weight": 0.01,         # R on du_i / M_ii (the acceleration of the correction) [s^4/rad^2]
+    "r_per_inertia": True,    # ... i.e. R = diag(r_weight / M_ii^2) with M at q_r(0)
+    "estimator": "physical",  # payload (inertial parameters) + torque bias, RLS with forgetting
+    "adapt": "payload",       # a point-mass payload at the end effector
+    "param_memory": 3.0,      # [s] forgetting memory while nothing changes
+    "change_memory": 0.2,     # [s] ... for half a second after a detected change
+    "bias_bandwidth": 20.0,   # [rad/s] bias filter
+    "bias_order": 2,          # the bias and its rate (a ramp)
+    "bias": True,
+    "bias_bound": 0.25,       # share of each torque limit
+    "mass_prior": 0.5,        # prior std of the payload mass, share of the arm's mass
+    "lam": LAMBDA,            # eq. 16's gain (only with estimator = "paper")
+    "bias_gain": 0.5,         # the paper's law: gain of its bias entry
+    "theta_radius": 0.5,      # the paper's law: projection radius (Assumption A1)
+    "x_scale_q": 0.01,        # the paper's law: regressor scales [rad]
+    "x_scale_v": 0.1,         # [rad/s]
+    "u_scale": 0.1,           # [share of the torque limit]
+    "tube": True,
+    "w_bound": W_BOUND,       # W: acceleration box [rad/s^2]
+    "w_torque": None,         # (a torque box instead: not used)
+    "kf_bandwidth": 20.0,     # ancillary closed-loop poles [rad/s] ...
+    "kf_ratio": 2.0,          # ... and 2 x 20 rad/s
     "terminal_constraint": True,
-    "terminal_input_share": 0.5,
+    "terminal_weight": "ancillary",
+    "terminal_share": 0.9,
+    "terminal_bias": 0.05,
+    "certify_horizon": 10.0,  # [s] of reference certified at reset()
     "v_limit_share": 1.0,
     "q_limit_margin": 0.0,
+    "reference_projection": True,
+    "projection_blend": 0.05,
+    "terminal_position": 0.01,
+    "soft_constraints": True,
+    "braking": True,
+    "refresh_tol": 0.02,
 }
+#: The controllers built on MPC_OPTIONS, and what each changes. "aprmpc-paper" is APRMPC
+#: with the paper's eq.-16 law (the only estimator with a λ); "mpc" and "ofmpc" repeat what
+#: aprmpc.LinearMPC / aprmpc.OffsetFreeMPC set, so the baselines do not follow a change of
+#: those classes silently either.
+VARIANTS = {
+    "aprmpc": {},
+    "aprmpc-paper": {"estimator": "paper"},
+    "mpc": {"estimator": "none", "tube": False, "reference_projection": False,
+            "braking": False},
+    "ofmpc": {"estimator": "bias", "tube": False, "reference_projection": False,
+              "braking": False},
+}
+#: Factory name (aprmpc.CONTROLLERS) of each controller of the reproduction.
+FACTORY = {"aprmpc": "aprmpc", "aprmpc-paper": "aprmpc", "mpc": "mpc", "ofmpc": "ofmpc",
+           "pid": "pid", "pid-fair": "pid-fair", "ctc": "ctc"}
+PAPER_LAW = "aprmpc-paper"  #: the paper's algorithm: APRMPC with eq. 16 (λ sweep, Table 2)
 #: ProxQP accuracy of the MPC's QP (aprmpc.control.condensed_qp.QPSettings fields); the other
 #: fields (exact speed-ups such as screening) keep the library's defaults and are recorded
 #: per run in settings.json ("controllers").
@@ -142,7 +189,8 @@ CHOSEN = {
                    "(q̇_r(0) = [0.75, 0.36, 0.64] rad/s, so every controller starts with a "
                    "velocity error and a transient)",
     "seed": SEED,
-    "mpc": dict(MPC_OPTIONS),
+    "mpc": {k: list(v) if isinstance(v, tuple) else v for k, v in MPC_OPTIONS.items()},
+    "controllers": {k: dict(v) for k, v in VARIANTS.items()},
     "qp": dict(QP_OPTIONS),
     "constraint_sets": "X: URDF joint limits and |v| <= v_max (3 rad/s); U: |tau| <= 500 N m "
                        "(URDF effort limits); tightened by the tube for APRMPC",
@@ -160,9 +208,27 @@ CHOSEN = {
 }
 
 WHY = {
-    "mpc": "one cost for APRMPC and MPC, the weights the peer libraries of docs/PAPER.md "
-           "shared (1e4 |q - q_r|^2 + 1e2 |v - v_r|^2 + 1e-4 |u - u_ff|^2); the other "
-           "fields are aprmpc's defaults, written out",
+    "mpc": "every field not given by the paper (Np = 10 and lambda = 0.01 are) is aprmpc's "
+           "default, written out; one cost for every MPC (APRMPC, its paper-law variant, MPC, "
+           "offset-free MPC), as §5.3 says the settings are the same: 1e4 |q - q_r|^2 + "
+           "1e2 |v - v_r|^2 on the state error and r_weight = 0.01 on du_i / M_ii",
+    "mpc.r_weight": "r_weight now weighs the acceleration du_i / M_ii of the torque "
+                    "correction (R = diag(0.01 / M_ii^2) with M at q_r(0)), so every joint "
+                    "gets the same closed-loop bandwidth; the old 1e-4 weighed du in "
+                    "1/(N m)^2: kept under the new meaning it would make the input about "
+                    "3600 times cheaper on joints 1-2 (M_ii = 60 kg m^2) than the cost it "
+                    "stood for, so the library's default is kept instead (on this arm it "
+                    "equals R = 2.8e-6 on joints 1-2 and 9e-4 on joint 3)",
+    "mpc.estimator": "'physical' (payload mass + torque bias) is APRMPC as aprmpc defines it "
+                     "and is used wherever the text says APRMPC; lambda has no role in it. "
+                     "Table 2's sweep uses 'paper' (eq. 16, the only law with a lambda) with "
+                     "lam = lambda, and the default APRMPC as an extension row",
+    "mpc.w_bound": "the library's default W for this arm: 2 % of the 500 N m limit over "
+                   "M_ii(q = 0), capped at 2 rad/s^2, written out",
+    "controllers": "MPC and offset-free MPC: the same QP without tube, reference projection "
+                   "or braking rows; MPC without estimator (the paper's baseline), offset-free "
+                   "MPC with APRMPC's torque-bias estimate alone (the fair baseline for the "
+                   "adaptive part, Pannocchia & Rawlings 2003)",
     "duration_s": "the paper does not state it; 10 s covers about 2.5 periods of the "
                   "slowest reference component (1.2 rad/s)",
     "tail": "the transient from the start at rest dominates a whole-run RMSE; the tail "
@@ -174,7 +240,8 @@ WHY = {
                                 "0.45, well inside the sampled derivative loop's stability "
                                 "(fair_pid_bandwidth_bound)",
     "ctc_gains": "aprmpc.ComputedTorque's defaults",
-    "grid": "4 controllers x 20 cells, runs as long as the tables' (tail = second half); "
+    "grid": "5 controllers (APRMPC, MPC, offset-free MPC, CTC, fair PID) x 20 cells, runs "
+            "as long as the tables' (tail = second half); "
             "mass factors stop below 2.0, where the reference's inverse dynamics exceed the "
             "500 N m limit of joint 2 even without disturbance "
             "(derived.reference_peak_torque_N_m)",
@@ -203,26 +270,34 @@ PAPER_RESULTS = {
     },
 }
 
-CONTROLLER_LABELS = {"aprmpc": "APRMPC", "mpc": "MPC", "pid": "PID (paper)",
+CONTROLLER_LABELS = {"aprmpc": "APRMPC", "aprmpc-paper": "APRMPC (paper's law)",
+                     "mpc": "MPC", "ofmpc": "Offset-free MPC", "pid": "PID (paper)",
                      "pid-fair": "PID (fair)", "ctc": "CTC"}
+#: which of the paper's numbers a row of ours is compared with
+PAPER_NAME = {"aprmpc-paper": "aprmpc"}
 FIGURE_CONTROLLERS = ("aprmpc", "mpc", "pid")            #: the paper's Figures 5-10
 TABLE3_CONTROLLERS = ("aprmpc", "mpc", "pid")            #: the paper's Table 3
-TABLE3_EXTENDED_CONTROLLERS = ("aprmpc", "mpc", "pid", "pid-fair", "ctc")
-GRID_CONTROLLERS = ("aprmpc", "mpc", "ctc", "pid-fair")
+TABLE3_EXTENDED_CONTROLLERS = ("aprmpc", "aprmpc-paper", "mpc", "ofmpc", "pid", "pid-fair",
+                               "ctc")
+GRID_CONTROLLERS = ("aprmpc", "mpc", "ofmpc", "ctc", "pid-fair")
 
 
 def controller_options(name: str, lam: float | None = None) -> dict:
-    """Keyword options of :func:`aprmpc.make_controller` for controller ``name``."""
-    if name in ("aprmpc", "mpc"):
+    """Keyword options of :func:`aprmpc.make_controller` (factory name ``FACTORY[name]``)
+    for controller ``name`` of the reproduction; ``lam`` only for :data:`PAPER_LAW`."""
+    if name in VARIANTS:
         from ..control.condensed_qp import QPSettings
 
-        opts = dict(MPC_OPTIONS)
+        if lam is not None and name != PAPER_LAW:
+            raise ValueError(f"lam applies to {PAPER_LAW} (the paper's estimator), not {name}")
+        opts = {k: np.array(v) if isinstance(v, tuple) else v for k, v in MPC_OPTIONS.items()}
+        opts.update(VARIANTS[name])
         if lam is not None:
             opts["lam"] = float(lam)
         opts["qp"] = QPSettings(**QP_OPTIONS)
         return opts
     if lam is not None:
-        raise ValueError(f"lam applies to aprmpc and mpc, not {name}")
+        raise ValueError(f"lam applies to {PAPER_LAW} (the paper's estimator), not {name}")
     if name == "pid":
         return dict(PID_GAINS)
     if name == "pid-fair":
@@ -251,7 +326,7 @@ class RunSpec:
     duration : float
         [s].
     lam : float or None
-        λ override for APRMPC (None: :data:`LAMBDA`).
+        λ of :data:`PAPER_LAW` (None: :data:`LAMBDA`).
     seed : int
     keep : bool
         Return the time series (for figures) or only the metrics (grid).
@@ -288,20 +363,24 @@ def _scen(d: dict) -> tuple:
     return (name, tuple(sorted((k, float(v)) for k, v in kw.items())))
 
 
+def _lam(controller: str) -> float | None:
+    """λ of a run of ``controller`` in Tables 3 and §5.3: the paper's for its law."""
+    return LAMBDA if controller == PAPER_LAW else None
+
+
 def main_specs(duration: float = DURATION, seed: int = SEED) -> dict[str, list[RunSpec]]:
     """The runs of Tables 2-3 and Figures 4-10, by experiment (runs may repeat across
-    experiments; run each distinct :attr:`RunSpec.key` once)."""
+    experiments; run each distinct :attr:`RunSpec.key` once). Table 2 sweeps λ with the
+    paper's estimator and adds the default APRMPC (no λ) for reference."""
     nom, dist = _scen(NOMINAL), _scen(DISTURBED)
-
-    def lam_of(lam):
-        return None if lam == LAMBDA else lam
-
     return {
-        "table2": [RunSpec("aprmpc", nom, duration, lam_of(lam), seed) for lam in LAMBDAS],
-        "table2_disturbed": [RunSpec("aprmpc", dist, duration, lam_of(lam), seed)
-                             for lam in LAMBDAS],
-        "nominal": [RunSpec(c, nom, duration, None, seed) for c in TABLE3_EXTENDED_CONTROLLERS],
-        "disturbed": [RunSpec(c, dist, duration, None, seed)
+        "table2": [RunSpec(PAPER_LAW, nom, duration, lam, seed) for lam in LAMBDAS]
+        + [RunSpec("aprmpc", nom, duration, None, seed)],
+        "table2_disturbed": [RunSpec(PAPER_LAW, dist, duration, lam, seed) for lam in LAMBDAS]
+        + [RunSpec("aprmpc", dist, duration, None, seed)],
+        "nominal": [RunSpec(c, nom, duration, _lam(c), seed)
+                    for c in TABLE3_EXTENDED_CONTROLLERS],
+        "disturbed": [RunSpec(c, dist, duration, _lam(c), seed)
                       for c in TABLE3_EXTENDED_CONTROLLERS],
     }
 
@@ -353,8 +432,38 @@ def settings(robot=None, reference=None) -> dict:
             "gravity_torque_at_q_r0_N_m": [round(float(v), 1) for v in robot.gravity(q0)],
             "paper_pid_max_stable_inertia_kg_m2": round(
                 PID_GAINS["kd"] * PID_GAINS["kp"] / PID_GAINS["ki"], 2),
+            "library_default_differences": library_default_differences(robot),
         }
     return out
+
+
+def library_default_differences(robot) -> dict:
+    """The fields of :data:`MPC_OPTIONS` whose value differs from the installed library's
+    default (``w_bound``: from :func:`aprmpc.control.tube.default_w_bound` for ``robot``),
+    ``{field: {"reproduction": value, "library": value}}``; empty when the reproduction
+    uses the library's defaults everywhere but where the paper gives a value."""
+    from ..control.mpc import MPCSettings
+    from ..control.tube import default_w_bound
+
+    lib = {f.name: getattr(MPCSettings(), f.name) for f in dataclasses.fields(MPCSettings)}
+    lib["w_bound"] = default_w_bound(robot.tau_max, robot.mass_matrix(robot.q_home))
+    out = {}
+    for key, ours in MPC_OPTIONS.items():
+        theirs = lib.get(key, "(no such field)")
+        if not _same(ours, theirs):
+            out[key] = {"reproduction": _jsonable(ours), "library": _jsonable(theirs)}
+    return out
+
+
+def _same(a, b) -> bool:
+    """Equal settings values: strings, None, bools exactly; numbers and arrays to 1e-9."""
+    if a is None or b is None or isinstance(a, (str, bool)) or isinstance(b, (str, bool)):
+        return a is b or (type(a) is type(b) and a == b)
+    try:
+        x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    except (TypeError, ValueError):
+        return a == b
+    return x.shape == y.shape and bool(np.allclose(x, y, rtol=1e-9, atol=0.0))
 
 
 def reference_peak_torque(robot, reference, mass_factor: float = 1.0,
@@ -410,7 +519,7 @@ def simulate(spec: RunSpec) -> dict:
     reference = PaperReference()
     name, kw = spec.scenario
     scen = make_scenario(name, robot, seed=spec.seed, **dict(kw))
-    ctrl = make_controller(spec.controller, robot, reference, TS,
+    ctrl = make_controller(FACTORY[spec.controller], robot, reference, TS,
                            **controller_options(spec.controller, spec.lam))
     plant = Plant(robot, scen.config)
     q0 = reference(0.0)[0]

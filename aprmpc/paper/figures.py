@@ -18,6 +18,8 @@ __all__ = ["make_figures", "plot_errors", "plot_ranking", "plot_sensitivity", "p
            "plot_tracking"]
 
 LABELS = paper.CONTROLLER_LABELS
+#: one letter per grid controller in the ranking figure
+SHORT = {"aprmpc": "A", "mpc": "M", "ofmpc": "O", "ctc": "C", "pid-fair": "F"}
 
 
 def _figure(nrows: int, ncols: int, size):
@@ -181,8 +183,7 @@ def plot_ranking(table: dict, path: Path, title: str) -> None:
     mfs = sorted({r[0] for r in rows})
     dss = sorted({r[1] for r in rows})
     fig, axes = _figure(1, 2, (15, 1.6 + 1.3 * len(mfs)))
-    short = {LABELS[c]: s for c, s in zip(paper.GRID_CONTROLLERS,
-                                          ("A", "M", "C", "F"), strict=True)}
+    short = {LABELS[c]: SHORT.get(c, c[0].upper()) for c in paper.GRID_CONTROLLERS}
     for ax, rk, name in ((axes[0, 0], "ranking_rmse_tail", "RMSE, tail"),
                          (axes[0, 1], "ranking_iafv", "IAFV")):
         rank = np.zeros((len(mfs), len(dss)))
@@ -200,7 +201,8 @@ def plot_ranking(table: dict, path: Path, title: str) -> None:
         ax.set_ylabel("mass factor of link 3 [-]")
         ax.set_title(f"APRMPC's rank by {name} (cell text: best < … < worst)")
         fig.colorbar(im, ax=ax, label="APRMPC rank (1 = best)")
-    fig.suptitle(title + "   A = APRMPC, M = MPC, C = CTC, F = PID (fair)")
+    fig.suptitle(title + "   " + ", ".join(f"{short[LABELS[c]]} = {LABELS[c]}"
+                                             for c in paper.GRID_CONTROLLERS))
     _save_png(fig, path)
 
 
@@ -210,27 +212,35 @@ def make_figures(recs: dict, out: Path, duration: float, tables: dict) -> dict:
     figs = {}
     data = out / "data"
 
+    def lam_of(s):
+        return s.lam if s.lam is not None else paper.LAMBDA
+
     def lam_runs(scen):
         r = {}
         for lam in paper.LAMBDAS:
             key = next(k for k, (s, _) in recs.items()
-                       if s.controller == "aprmpc" and s.scenario[0] == scen
-                       and (s.lam if s.lam is not None else paper.LAMBDA) == lam)
-            r[f"APRMPC λ = {lam:g}"] = recs[key][1]
+                       if s.controller == paper.PAPER_LAW and s.scenario[0] == scen
+                       and lam_of(s) == lam)
+            r[f"APRMPC, paper's law, λ = {lam:g}"] = recs[key][1]
+        r[f"{LABELS['aprmpc']} (default estimator, no λ)"] = ctrl_runs(scen, ("aprmpc",))[
+            LABELS["aprmpc"]]
         return r
 
     def ctrl_runs(scen, ctrls):
         r = {}
         for c in ctrls:
             key = next(k for k, (s, _) in recs.items()
-                       if s.controller == c and s.scenario[0] == scen and s.lam is None)
+                       if s.controller == c and s.scenario[0] == scen
+                       and (c != paper.PAPER_LAW or lam_of(s) == paper.LAMBDA))
             r[LABELS[c]] = recs[key][1]
         return r
 
     specs = [
-        ("fig4", "Figure 4 — APRMPC tracking error per joint by λ, no disturbance",
+        ("fig4", "Figure 4 — tracking error per joint by λ of the paper's estimator, "
+                 "no disturbance",
          plot_errors, lam_runs("nominal")),
-        ("fig4_disturbed", "Figure 4 under disturbance (not in the paper) — APRMPC error by λ",
+        ("fig4_disturbed", "Figure 4 under disturbance (not in the paper) — error by λ "
+                           "of the paper's estimator",
          plot_errors, lam_runs("disturbed")),
         ("fig5", "Figure 5 — tracking without disturbance", plot_tracking,
          ctrl_runs("nominal", paper.FIGURE_CONTROLLERS)),
@@ -244,9 +254,9 @@ def make_figures(recs: dict, out: Path, duration: float, tables: dict) -> dict:
          ctrl_runs("disturbed", paper.FIGURE_CONTROLLERS)),
         ("fig10", "Figure 10 — control inputs under disturbance", plot_torques,
          ctrl_runs("disturbed", paper.FIGURE_CONTROLLERS)),
-        ("fig_errors_all_nominal", "Tracking errors of all five controllers, no disturbance",
+        ("fig_errors_all_nominal", "Tracking errors of every controller, no disturbance",
          plot_errors, ctrl_runs("nominal", paper.TABLE3_EXTENDED_CONTROLLERS)),
-        ("fig_errors_all_disturbed", "Tracking errors of all five controllers, disturbed",
+        ("fig_errors_all_disturbed", "Tracking errors of every controller, disturbed",
          plot_errors, ctrl_runs("disturbed", paper.TABLE3_EXTENDED_CONTROLLERS)),
     ]
     for name, title, fn, runs in specs:

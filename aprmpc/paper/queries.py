@@ -29,20 +29,21 @@ def run_summary(spec: paper.RunSpec, res: dict) -> dict:
 
 
 def find_run(runs: dict, controller: str, scenario: str, lam=None, grid: tuple | None = None,
-          duration: float | None = None) -> dict | None:
-    """The run of ``runs`` (``results["runs"]``) with this controller, scenario, λ (APRMPC;
-    None: the default λ), grid cell ``(mass factor, disturbance scale)`` and duration."""
+             duration: float | None = None) -> dict | None:
+    """The run of ``runs`` (``results["runs"]``) with this controller, scenario, λ (of
+    :data:`~aprmpc.paper.experiments.PAPER_LAW`; None: the default λ), grid cell
+    ``(mass factor, disturbance scale)`` and duration."""
     for r in runs.values():
         sc = r["scenario"]
         if r["controller"] != controller or sc["name"] != scenario:
             continue
         if duration is not None and not math.isclose(r["duration"], duration):
             continue
-        lam_r = r["lam"] if r["lam"] is not None else paper.LAMBDA
-        if controller == "aprmpc" and lam is not None and not math.isclose(lam_r, lam):
-            continue
-        if controller == "aprmpc" and lam is None and r["lam"] is not None:
-            continue
+        if controller == paper.PAPER_LAW:
+            want = paper.LAMBDA if lam is None else lam
+            have = paper.LAMBDA if r["lam"] is None else r["lam"]
+            if not math.isclose(have, want):
+                continue
         if grid is not None:
             mf, ds = grid
             if not (math.isclose(sc.get("mass_factor", -1), mf)

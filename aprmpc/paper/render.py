@@ -111,14 +111,24 @@ def render_run(meta: dict) -> str:
         meta["command"],
         "```",
         "",
-        f"- wall time {meta['wall_time_s']:.0f} s with {meta['jobs']} worker process(es), "
-        f"{meta['n_runs']} closed-loop runs; table and figure runs {meta['duration']:g} s"
+        f"- wall time {meta['wall_time_s']:.0f} s on {_where(meta)}, "
+        f"{meta['n_runs']} closed-loop runs"
+        + (f" ({meta['resumed_runs']} of them from an interrupted earlier invocation)"
+           if meta.get("resumed_runs") else "")
+        + f"; table and figure runs {meta['duration']:g} s"
         + (f", sensitivity runs {meta['grid']['duration']:g} s" if meta.get("grid") else "")
         + ("; **--quick**" if meta.get("quick") else ""),
         f"- tail window: the second half of each run (t ≥ {paper.TAIL_FRACTION:g} × duration)",
         "- versions: " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()),
     ]
     return "\n".join(lines)
+
+
+def _where(meta: dict) -> str:
+    """Where the runs ran (results.json of aprmpc 0.1 had a process count, ``jobs``)."""
+    if "workers" in meta:
+        return str(meta["workers"])
+    return f"{meta.get('jobs', '?')} worker process(es)"
 
 
 def render_blocks(results: dict) -> dict[str, str]:

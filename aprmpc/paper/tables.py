@@ -24,32 +24,38 @@ def build_tables(results: dict) -> dict:
     tables = {}
     for name, scen in (("table2", "nominal"), ("table2_disturbed", "disturbed")):
         rows = []
-        for lam in paper.LAMBDAS:
-            r = _find(runs, "aprmpc", scen, lam=lam, duration=D)
+        for c, lam in [(paper.PAPER_LAW, lam) for lam in paper.LAMBDAS] + [("aprmpc", None)]:
+            r = _find(runs, c, scen, lam=lam, duration=D)
             for j in range(3):
-                p = P["table2"][lam][j] if name == "table2" else None
+                p = P["table2"][lam][j] if name == "table2" and lam is not None else None
                 tail = r["metrics"]["rmse_tail_per_joint"][j]
                 whole = r["metrics"]["rmse_per_joint"][j]
-                rows.append([lam, j + 1, p, tail, whole, tail / p if p else None])
-        cols = [("lambda", "λ"), ("joint", "joint"), ("paper_rmse", "paper RMSE [rad]"),
-                ("ours_rmse_tail", "ours, tail [rad]"),
+                rows.append([LABELS[c], lam, j + 1, p, tail, whole, tail / p if p else None])
+        cols = [("controller", "controller"), ("lambda", "λ"), ("joint", "joint"),
+                ("paper_rmse", "paper RMSE [rad]"), ("ours_rmse_tail", "ours, tail [rad]"),
                 ("ours_rmse_whole", "ours, whole run [rad]"),
                 ("ratio_tail_to_paper", "ours tail / paper")]
+        ext = (f"The last three rows (extension) are the default {LABELS['aprmpc']} (payload "
+               "and torque-bias estimator), in which λ has no role.")
         if name == "table2":
             tables[name] = _table(
-                "Table 2 — APRMPC per-joint RMSE by λ, no disturbance", cols, rows,
+                "Table 2 — per-joint RMSE by λ of the paper's estimator (eq. 16), no "
+                "disturbance", cols, rows,
                 "RMSE per joint; the comparison column is the tail (second half of the run), "
-                "the whole run includes the start-up transient.")
+                "the whole run includes the start-up transient. " + ext)
         else:
+            keep = [0, 1, 2, 4, 5]
             tables[name] = _table(
-                "Table 2 under disturbance (not in the paper) — APRMPC per-joint RMSE by λ, "
-                "disturbed scenario", cols[:2] + cols[3:5], [r[:2] + r[3:5] for r in rows],
-                "The paper's λ sweep has no model mismatch; this one has (see settings).")
+                "Table 2 under disturbance (not in the paper) — per-joint RMSE by λ of the "
+                "paper's estimator, disturbed scenario", [cols[i] for i in keep],
+                [[r[i] for i in keep] for r in rows],
+                "The paper's λ sweep has no model mismatch; this one has (see settings). "
+                + ext)
     # §5.3 joint-3 error range
     rows = []
     for c in paper.TABLE3_EXTENDED_CONTROLLERS:
         r = _find(runs, c, "nominal", duration=D)["metrics"]
-        pr = P["sec53_joint3"].get(c)
+        pr = P["sec53_joint3"].get(paper.PAPER_NAME.get(c, c))
         rows.append([LABELS[c], f"{pr[0]:.3g}, {pr[1]:.3g}" if pr else None,
                      max(pr) if pr else None,
                      r["error_min_per_joint"][2], r["error_max_per_joint"][2],
@@ -93,13 +99,14 @@ def build_tables(results: dict) -> dict:
         for c in paper.TABLE3_EXTENDED_CONTROLLERS:
             rr = _find(runs, c, scen, duration=D)
             r = rr["metrics"]
-            p = P["table3"].get(c) if scen == "disturbed" else None
+            p = P["table3"].get(paper.PAPER_NAME.get(c, c)) if scen == "disturbed" else None
             rows.append([scen, LABELS[c], p["rmse"] if p else None, r["rmse_tail"], r["rmse"],
                          r["max_abs_error_tail"], p["iafv"] if p else None, r["iafv"],
                          r["qp_failures"], r["terminal_relaxations"],
                          r["constraint_violations"], r["step_time_median_us"]])
     tables["table3_extended"] = _table(
-        "Table 3 extended — with the fair PID and computed torque, both scenarios",
+        "Table 3 extended — with APRMPC on the paper's law (λ = 0.01), offset-free MPC, "
+        "the fair PID and computed torque, both scenarios",
         [("scenario", "scenario"), ("controller", "controller"),
          ("paper_rmse", "paper RMSE [rad]"), ("ours_rmse_tail", "RMSE, tail [rad]"),
          ("ours_rmse_whole", "RMSE, whole run [rad]"),
@@ -108,8 +115,9 @@ def build_tables(results: dict) -> dict:
          ("terminal_relaxations", "terminal-set relaxations"),
          ("constraint_violations", "constraint violations"),
          ("step_time_median_us", "median step [µs]")], rows,
-        "Constraint violations count samples whose commanded torque or true state left "
-        "the limits; step times depend on the machine and its load.")
+        "The paper's figures stand beside both APRMPC rows. Constraint violations count "
+        "samples whose commanded torque or true state left the limits; step times depend "
+        "on the machine and its load.")
     # sensitivity
     g = results["meta"].get("grid")
     if g:
