@@ -13,7 +13,7 @@ import pytest
 
 import aprmpc
 from aprmpc import campaign as C
-from aprmpc.campaign import dataset, sampler, spec, worker
+from aprmpc.campaign import dataset, inside_w, sampler, spec, worker
 from aprmpc.campaign.scoreboard import render
 
 SMALL = """
@@ -65,13 +65,107 @@ def done(small, tmp_path_factory):
 
 
 # --------------------------------------------------------------------------- files
-def test_default_campaign_file_parses_and_runs_every_registered_controller_but_pid():
-    """campaigns/default.toml is valid, names >= 4 arms and every registered controller
-    except the paper's PID (so a newly registered controller joins by itself)."""
-    s = C.load_campaign(aprmpc.model.robot.ROBOTS_DIR.parent / "campaigns" / "default.toml")
-    assert len(s.arms) >= 4 and s.runs_per_arm * len(s.arms) >= 1000
-    assert s.controllers == [c for c in aprmpc.CONTROLLERS if c != "pid"]
-    assert s.duration == 8.0
+DEFAULT = aprmpc.model.robot.ROBOTS_DIR.parent / "campaigns" / "default.toml"
+
+
+def test_default_campaign_file_parses_with_its_arms_and_controllers():
+    """campaigns/default.toml is valid: APRMPC, MPC, offset-free MPC, computed torque and the
+    fair PID on >= 4 known arms, >= 1000 runs per controller of 8 s, APRMPC with its default
+    W (declare_w off)."""
+    s = C.load_campaign(DEFAULT)
+    assert len(s.arms) >= 4 and set(s.arms) <= set(aprmpc.KNOWN_ROBOTS)
+    assert s.runs_per_arm * len(s.arms) >= 1000
+    assert s.controllers == ["aprmpc", "mpc", "ofmpc", "ctc", "pid-fair"]
+    assert s.duration == 8.0 and s.declare_w is False
+
+
+def test_aprmpc_starts_on_every_arm_of_the_default_campaign():
+    """With the campaign's options, APRMPC's set-up (tube, terminal set) succeeds on every
+    arm of campaigns/default.toml for a sampled reference."""
+    s = C.load_campaign(DEFAULT)
+    for arm in s.arms:
+        robot = worker._robot(arm)
+        params = sampler.sample_params(s, arm, robot, 0)
+        ref = sampler.build_reference(robot, params)
+        ctrl = aprmpc.make_controller("aprmpc", robot, ref, s.Ts, **s.options.get("aprmpc", {}))
+        assert np.all(ctrl.a_bar > 0), arm
+
+
+# --------------------------------------------------------------------------- inside W
+@pytest.mark.parametrize("options", [{}, {"w_bound": 0.3}, {"w_bound": [0.1, 0.2, 0.4]},
+                                     {"w_torque": 1.0}, {"tube": False}])
+def test_the_a_bar_of_the_classification_is_the_controllers(three_link, options):
+    """inside_w.aprmpc_a_bar gives the a_bar the built APRMPC has, for its default W, an
+    acceleration box, a torque box mapped over the reference, and no tube."""
+    ref = aprmpc.PaperReference()
+    ctrl = aprmpc.make_controller("aprmpc", three_link, ref, 0.01, **options)
+    assert np.allclose(inside_w.aprmpc_a_bar(three_link, ref, 0.01, options), ctrl.a_bar,
+                       rtol=1e-9, atol=0)
+
+
+def _params(three_link, scenario: dict, **campaign):
+    s = spec.parse_campaign({"campaign": {"arms": ["three_link"], "duration": 1.0,
+                                          "controllers": ["ctc"], **campaign},
+                             "scenario": scenario})
+    p = sampler.sample_params(s, "three_link", three_link, 0)
+    return p, sampler.build_reference(three_link, p), sampler.build_plant_config(three_link, p)
+
+
+def test_acceleration_bound_maps_the_torques_through_the_plants_inverse_inertia(three_link):
+    """Without mismatch the bound is max_k |M(q_k)^-1| w over the sampled reference points;
+    a heavier plant adds its mismatch; no disturbance and no mismatch give 0."""
+    p, ref, cfg = _params(three_link, {"disturbance_share": 0.01})
+    w = np.abs(np.asarray(p["disturbance_amplitude"])).sum(axis=1)
+    q = ref.sample(np.arange(0.0, 1.0, 0.01)[::5])[0]
+    want = np.max([np.abs(np.linalg.inv(three_link.mass_matrix(qk))) @ w for qk in q], axis=0)
+    got = inside_w.acceleration_bound(three_link, p, cfg, ref, 1.0, 0.01)
+    assert np.allclose(got, want, rtol=1e-9)
+    p2, ref2, cfg2 = _params(three_link, {"disturbance_share": 0.01, "mass_factor": 1.2})
+    assert np.all(inside_w.acceleration_bound(three_link, p2, cfg2, ref2, 1.0, 0.01) > got)
+    p0, ref0, cfg0 = _params(three_link, {})
+    assert np.all(inside_w.acceleration_bound(three_link, p0, cfg0, ref0, 1.0, 0.01) == 0)
+
+
+def test_declare_w_gives_aprmpc_the_runs_bound_and_puts_the_run_inside_w(three_link):
+    """Without declare_w a run whose disturbance exceeds APRMPC's default W is outside W
+    (w_ratio > 1) for every controller; with declare_w APRMPC runs with that bound as its
+    a_bar, the run is inside W (w_ratio = 1) for every controller, and has another id; a
+    structural part (noise) keeps it outside W."""
+    base = {"campaign": {"arms": ["three_link"], "duration": 0.3, "runs_per_arm": 1,
+                         "controllers": ["aprmpc", "ctc"]},
+            "scenario": {"disturbance_share": 0.004}}
+    plain = spec.parse_campaign(base)
+    declared = spec.parse_campaign({**base, "campaign": {**base["campaign"], "declare_w": True}})
+    assert declared.spec_hash() != plain.spec_hash()
+    rows = {}
+    for name, s in (("plain", plain), ("declared", declared)):
+        for sp in C.plan_runs(s).values():
+            row, rec = worker.execute(sp)
+            rows[(name, sp["controller"])] = (row, rec, sp)
+    for c in ("aprmpc", "ctc"):
+        outside, _, sp0 = rows[("plain", c)]
+        inside, _, sp1 = rows[("declared", c)]
+        assert outside["status"] == inside["status"] == "complete"
+        assert outside["w_ratio"] > 1 and outside["in_w"] is False
+        assert inside["w_ratio"] == pytest.approx(1.0) and inside["in_w"] is True
+        assert worker.run_id(sp0) != worker.run_id(sp1) and sp1["declare_w"] is True
+    row, rec, sp = rows[("declared", "aprmpc")]
+    robot = three_link
+    params = sp["params"]
+    bound = inside_w.acceleration_bound(robot, params, sampler.build_plant_config(robot, params),
+                                        sampler.build_reference(robot, params), 0.3, 0.01)
+    assert np.allclose(rec.meta["controller_settings"]["a_bar"], bound)
+    noisy = spec.parse_campaign({**base, "campaign": {**base["campaign"], "declare_w": True},
+                                 "scenario": {**base["scenario"], "noise_q": 1e-5}})
+    sp = next(s for s in C.plan_runs(noisy).values() if s["controller"] == "ctc")
+    row, _ = worker.execute(sp)
+    assert row["w_ratio"] == pytest.approx(1.0) and row["in_w"] is False
+    assert row["structural"] == "noise"
+
+
+def test_declare_w_must_be_a_bool():
+    with pytest.raises(ValueError, match="declare_w"):
+        spec.parse_campaign({"campaign": {"declare_w": "yes"}})
 
 
 @pytest.mark.parametrize("text, words", [

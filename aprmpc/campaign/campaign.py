@@ -53,6 +53,8 @@ def plan_runs(spec: CampaignSpec, runs_per_arm: int | None = None) -> dict[str, 
                      "duration": spec.duration, "Ts": spec.Ts, "params": params,
                      "aprmpc_options": spec.options.get("aprmpc", {}),
                      "max_wall_s": spec.max_wall_s}
+                if spec.declare_w:
+                    s["declare_w"] = True
                 out[run_id(s)] = s
     return out
 

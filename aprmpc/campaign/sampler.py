@@ -14,7 +14,6 @@ import hashlib
 import zlib
 
 import numpy as np
-import pinocchio as pin
 
 from ..model.reference import default_reference
 from ..model.robot import RobotModel
@@ -166,8 +165,9 @@ def build_plant_config(robot: RobotModel, params: dict) -> PlantConfig:
 
 
 def structural(params: dict) -> list[str]:
-    """The run's parts that are no torque disturbance (outside any torque box W): faults,
-    delay, lag, elasticity, measurement noise."""
+    """The run's parts that no box of accelerations W describes (a run with any of them is
+    not inside W, :mod:`aprmpc.campaign.inside_w`): faults, delay, lag, elasticity,
+    measurement noise."""
     out = [f["kind"] for f in params["faults"]]
     if params["measurement_delay"]:
         out.append("delay")
@@ -178,25 +178,3 @@ def structural(params: dict) -> list[str]:
     if params["noise_q"] > 0 or params["noise_v"] > 0:
         out.append("noise")
     return out
-
-
-def torque_bound(robot: RobotModel, params: dict, reference, duration: float, Ts: float,
-                 plant_model: pin.Model) -> np.ndarray:
-    """Per-joint bound of the additive torque the plant adds to the model along the
-    reference [N·m]: disturbance peak + random torque + friction at the reference's top
-    speed + the model mismatch ``|RNEA_plant − RNEA_model|`` along the reference (payload
-    included when it is carried at any time)."""
-    t = np.arange(0.0, duration, Ts)
-    q, v, a = reference.sample(t)
-    vmax = np.abs(v).max(axis=0)
-    b = (np.abs(np.asarray(params["disturbance_amplitude"])).sum(axis=1)
-         + np.asarray(params["torque_noise"]) + np.asarray(params["coulomb"])
-         + np.asarray(params["viscous"]) * vmax)
-    data, nominal = plant_model.createData(), robot.model
-    ndata = nominal.createData()
-    mismatch = np.zeros(robot.nv)
-    for k in range(0, len(t), 5):  # every 5th sample: the reference is smooth
-        d = pin.rnea(plant_model, data, q[k], v[k], a[k]) - pin.rnea(nominal, ndata, q[k], v[k],
-                                                                       a[k])
-        mismatch = np.maximum(mismatch, np.abs(d))
-    return b + mismatch

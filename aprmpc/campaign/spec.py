@@ -12,6 +12,7 @@ A campaign file is TOML::
     controllers = "all"      # every name of aprmpc.CONTROLLERS, or a list of names
     exclude_controllers = ["pid"]
     max_wall_s = 60.0        # wall-time budget of one run [s]; beyond it: status "timeout"
+    declare_w = false        # true: APRMPC's W (w_bound) is each run's own disturbance bound
 
     [controllers.aprmpc]     # keyword options of make_controller, per controller
     Np = 10
@@ -30,6 +31,13 @@ one of ``const`` (``value``), ``uniform`` / ``loguniform`` (``low``, ``high``),
 (``values``, optional ``weights``); ``p`` (default 1) is the probability that the
 dimension is active in a run, otherwise it takes its "off" value (no payload, no lag, ...).
 Dimensions a file leaves out are off; fault kinds it leaves out never occur.
+
+``declare_w`` (default false: APRMPC's ``W`` is what its options give, the library's
+default unless ``[controllers.aprmpc]`` sets ``w_bound`` or ``w_torque``): with true, each
+run gives APRMPC the acceleration box that covers that run's additive disturbance and model
+mismatch along the reference (:mod:`aprmpc.campaign.inside_w`) — the researcher declares
+the disturbance they design for — so every run without a structural part lies inside
+APRMPC's ``W``.
 """
 
 from __future__ import annotations
@@ -185,6 +193,10 @@ class CampaignSpec:
     scenario : dict[str, Dist]
     faults : dict[str, dict[str, Dist]]
         Per fault kind: ``p`` (as a Dist of probability), ``start`` and its parameters.
+    max_wall_s : float
+        Wall-time budget of one run [s].
+    declare_w : bool
+        Give APRMPC each run's own disturbance bound as its ``W`` (module docstring).
     """
 
     name: str
@@ -198,6 +210,7 @@ class CampaignSpec:
     scenario: dict = field(default_factory=dict)
     faults: dict = field(default_factory=dict)
     max_wall_s: float = 60.0
+    declare_w: bool = False
     source: str = ""
 
     def spec_hash(self) -> str:
@@ -206,6 +219,8 @@ class CampaignSpec:
         d = asdict(self)
         d.pop("runs_per_arm")
         d.pop("source")
+        if not d["declare_w"]:  # the hash of a campaign made before the option is kept
+            d.pop("declare_w")
         text = json.dumps(d, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -239,7 +254,7 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
                          "controllers, scenario, faults")
     c = dict(data.get("campaign", {}))
     keys = {"name", "seed", "runs_per_arm", "duration", "Ts", "arms", "controllers",
-            "exclude_controllers", "max_wall_s"}
+            "exclude_controllers", "max_wall_s", "declare_w"}
     if set(c) - keys:
         raise ValueError(f"[campaign]: unknown key(s) {sorted(set(c) - keys)}; keys are "
                          f"{sorted(keys)}")
@@ -250,6 +265,10 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
         controllers=_resolve_controllers(c.get("controllers", "all"),
                                          c.get("exclude_controllers", [])),
         max_wall_s=float(c.get("max_wall_s", 60.0)), source=source)
+    declare = c.get("declare_w", False)
+    if not isinstance(declare, bool):
+        raise ValueError(f"[campaign]: declare_w must be true or false, got {declare!r}")
+    spec.declare_w = declare
     if spec.runs_per_arm < 0 or not (spec.duration > 0 and spec.Ts > 0):
         raise ValueError("[campaign]: runs_per_arm must be >= 0, duration and Ts > 0")
     if not spec.arms:

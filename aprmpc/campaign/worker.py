@@ -37,13 +37,10 @@ import numpy as np
 from ..control.factory import make_controller
 from ..model.robot import RobotModel, load_robot
 from ..records.record import RunRecord
-from ..sim.plant import Plant, perturbed_model
+from ..sim.plant import Plant
 from ..sim.runner import run
 from ..system_info import package_versions
-from . import sampler
-
-#: default W of APRMPC when its settings cannot be read: 1 % of each torque limit
-DEFAULT_W_SHARE = 0.01
+from . import inside_w, sampler
 
 
 def canonical(obj: object) -> str:
@@ -55,26 +52,14 @@ def canonical(obj: object) -> str:
 def run_id(spec: dict) -> str:
     """16-hex-digit id of a run: the hash of everything that defines it."""
     keys = ("arm", "controller", "options", "index", "duration", "Ts", "params")
+    if spec.get("declare_w"):
+        keys += ("declare_w",)
     return hashlib.sha256(canonical({k: spec[k] for k in keys}).encode()).hexdigest()[:16]
 
 
 @lru_cache(maxsize=16)
 def _robot(arm: str) -> RobotModel:
     return load_robot(arm)
-
-
-def declared_w(robot: RobotModel, options: dict | None = None) -> np.ndarray:
-    """APRMPC's declared torque box W [N·m] with the campaign's options (its settings'
-    ``w_bound``; 1 % of the limits if they cannot be read)."""
-    try:
-        from ..control.mpc import MPCSettings
-
-        fields = MPCSettings.__dataclass_fields__
-        s = MPCSettings(**{k: v for k, v in (options or {}).items() if k in fields})
-        wb = np.asarray(s.w_bound, float)
-        return wb * robot.tau_max if (s.w_relative and wb.ndim == 0) else wb * np.ones(robot.nv)
-    except Exception:  # the lead may change MPCSettings: fall back to the documented default
-        return DEFAULT_W_SHARE * robot.tau_max
 
 
 class RunTimeout(RuntimeError):
@@ -156,13 +141,19 @@ def execute(spec: dict, *, record_predictions: bool = False) -> tuple[dict, RunR
         kinds = sampler.structural(params)
         row["faults"] = ",".join(sorted({f["kind"] for f in params["faults"]}))
         row["structural"] = ",".join(kinds)
-        bound = sampler.torque_bound(robot, params, reference, spec["duration"], spec["Ts"],
-                                     perturbed_model(robot, config))
-        ratio = float(np.max(bound / declared_w(robot, spec.get("aprmpc_options"))))
+        bound = inside_w.acceleration_bound(robot, params, config, reference,
+                                            spec["duration"], spec["Ts"])
+        options = dict(spec.get("options", {}))
+        aprmpc_options = dict(spec.get("aprmpc_options", {}))
+        if spec.get("declare_w"):
+            options = inside_w.declared_options(spec["controller"], options, bound)
+            aprmpc_options = inside_w.declared_options("aprmpc", aprmpc_options, bound)
+        a_bar = inside_w.aprmpc_a_bar(robot, reference, spec["Ts"], aprmpc_options)
+        ratio = inside_w.w_ratio(bound, a_bar)
         row["w_ratio"] = ratio
-        row["in_w"] = bool(ratio <= 1.0 and not kinds)
+        row["in_w"] = bool(ratio <= 1.0 + 1e-9 and not kinds)
         controller = make_controller(spec["controller"], robot, reference, spec["Ts"],
-                                     **spec.get("options", {}))
+                                     **options)
         plant = Plant(robot, config)
         row["substeps"] = int(plant.substeps(spec["Ts"]))
     except Exception as exc:
