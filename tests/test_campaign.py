@@ -364,3 +364,10 @@ def test_scoreboard_lists_every_controller_and_a_rerun_command(done):
     assert "## APRMPC's targets" in text
     assert (out / "scoreboard.md").is_file()
     assert (out / "figures" / "tail_rmse_ecdf.png").stat().st_size > 1000
+
+
+def test_scoreboard_of_a_partial_campaign_says_so(small, tmp_path):
+    """A dataset with fewer scenarios than the file plans is called a partial campaign."""
+    C.run_campaign(small, tmp_path, runs_per_arm=1, workers=0, progress=False,
+                   print_fn=lambda *a: None)
+    assert "A partial campaign**: 1 of the 3 scenarios" in render(tmp_path)
