@@ -17,7 +17,7 @@ live here:
 * **The paper's reported numbers** (:data:`PAPER_RESULTS`), to print beside ours.
 
 :class:`RunSpec` describes one closed-loop run and :func:`simulate` executes it (a
-module-level function so a process pool can pickle it by name).
+module-level function, so the sweep engine's workers import it by name).
 """
 
 from __future__ import annotations

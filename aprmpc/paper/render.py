@@ -87,7 +87,7 @@ def _flatten(d: dict, prefix: str = "") -> list[tuple[str, str]]:
                 and len(v) > 4:
             out += _flatten(v, key + ".")
         elif isinstance(v, dict):
-            out.append((key, ", ".join(f"{a}={b}" for a, b in v.items())))
+            out.append((key, ", ".join(f"{a}={b}" for a, b in v.items()) or "none"))
         else:
             out.append((key, str(v)))
     return out
