@@ -2,10 +2,11 @@
 
 Rules (the same for every controller): a run that did not complete (diverged, raised,
 refused to start, lost its worker) counts with an **infinite** tail RMSE in the medians
-and percentiles, so failing cannot improve a figure; "inside W" means the run's additive
-torque bound (disturbance + random torque + friction at the reference's top speed + the
-model mismatch along the reference) lies inside APRMPC's declared box W and the run has no
-fault, delay, lag, elasticity or measurement noise.
+and percentiles, so failing cannot improve a figure; "inside W" means the accelerations
+the run's additive torques (disturbance + random torque + friction) and model mismatch can
+cause along the reference, ``max_k |M_p⁻¹| (w̄ + f_k + |ΔRNEA_k|)``, lie inside APRMPC's
+acceleration box ``ā`` and the run has no fault, delay, lag, elasticity or measurement
+noise (:mod:`aprmpc.campaign.inside_w`).
 """
 
 from __future__ import annotations
@@ -101,17 +102,20 @@ def arm_table(rows: list[dict], controllers: list[str], arms: list[str]) -> str:
 
 def in_w_table(rows: list[dict], controllers: list[str], arms: list[str]) -> str:
     """Markdown: the runs inside APRMPC's W, per controller and arm."""
-    lines = ["| controller | arm | runs inside W | NaN torques | exceptions | input-limit hits "
-             "| state violations | tail RMSE median | p95 |", "|" + "---|" * 9]
+    lines = ["| controller | arm | runs inside W | not complete | NaN torques | exceptions "
+             "| input-limit hits | state violations | tail RMSE median | p95 |",
+             "|" + "---|" * 10]
     for c in controllers:
         for a in arms:
             rs = [r for r in rows if r["controller"] == c and r["arm"] == a and r.get("in_w")]
             if not rs:
-                lines.append(f"| {c} | {a} | 0 | – | – | – | – | – | – |")
+                lines.append(f"| {c} | {a} | 0 | – | – | – | – | – | – | – |")
                 continue
             tails = [_tail(r) for r in rs]
             exc = sum(1 for r in rs if r["status"] in ("exception", "worker_died"))
-            lines.append(f"| {c} | {a} | {len(rs)} | {_count(rs, 'nonfinite_torques')[0]} | {exc} "
+            bad = sum(1 for r in rs if r["status"] != "complete")
+            lines.append(f"| {c} | {a} | {len(rs)} | {bad} | {_count(rs, 'nonfinite_torques')[0]} "
+                         f"| {exc} "
                          f"| {_count(rs, 'input_limit_hits')[0]} "
                          f"| {_count(rs, 'constraint_violations')[0]} "
                          f"| {_fmt(_q(tails, 50))} | {_fmt(_q(tails, 95))} |")
@@ -186,6 +190,9 @@ def targets(rows: list[dict], controllers: list[str], arms: list[str], name: str
          f"{_count(inw, 'input_limit_hits')[0]} of {len(inw)} runs inside W"),
         ("0 state-constraint violations inside W", _count(inw, "constraint_violations")[0] == 0,
          f"{_count(inw, 'constraint_violations')[0]} of {len(inw)} runs inside W"),
+        ("every run inside W completes", all(r["status"] == "complete" for r in inw),
+         f"{sum(r['status'] != 'complete' for r in inw)} of {len(inw)} runs inside W did not "
+         "(refused to start, diverged, timed out or raised)"),
     ]
     for a in arms:
         for stat, p in (("median", 50), ("95th percentile", 95)):
@@ -281,6 +288,27 @@ def timings(out: Path) -> str:
     return "\n".join(lines)
 
 
+def _w_rule(spec: dict) -> str:
+    """How the campaign set APRMPC's W, in words."""
+    if spec.get("declare_w"):
+        return ("declare_w: each run gives APRMPC the acceleration box that covers its own "
+                "additive disturbance and model mismatch along the reference")
+    opts = spec.get("options", {}).get("aprmpc", {})
+    given = {k: opts[k] for k in ("w_bound", "w_torque") if opts.get(k) is not None}
+    return ("APRMPC's " + ", ".join(f"{k} = {v}" for k, v in given.items()) if given
+            else "the library's default W of each arm")
+
+
+def _partial(n_scenarios: int, n_arms: int, spec: dict) -> str:
+    """A sentence when the dataset holds fewer scenarios than the campaign file plans."""
+    planned = spec["runs_per_arm"] * max(n_arms, 1)
+    if n_scenarios >= planned:
+        return ""
+    return (f" **A partial campaign**: {n_scenarios} of the {planned} scenarios the campaign "
+            f"file plans ({spec['runs_per_arm']} per arm); the same command without `--runs` "
+            "runs the rest and keeps these.")
+
+
 def render(out: str | Path, figure_dir: str | Path | None = None,
            figure_prefix: str = "figures/") -> str:
     """The scoreboard of ``out`` as markdown (figures written to ``figure_dir``)."""
@@ -298,8 +326,8 @@ def render(out: str | Path, figure_dir: str | Path | None = None,
         f"Spec hash `{meta['spec_hash']}`, campaign seed {spec['seed']}, {len(rows)} runs: "
         f"{n_sc} scenarios on {len(arms)} arms × {len(controllers)} controllers, "
         f"{spec['duration']:g} s each at Ts = {spec['Ts']:g} s; {n_inw} scenarios lie inside "
-        "APRMPC's declared W. Generated by `python scripts/campaign.py` from the Parquet "
-        f"dataset in `{out}/runs/`.",
+        f"APRMPC's W ({_w_rule(spec)}). Generated by `python scripts/campaign.py` from the "
+        f"Parquet dataset in `{out}/runs/`." + _partial(n_sc, len(arms), spec),
         "## Runs per controller",
         "Counts are runs with at least one event (total samples in parentheses). Input-limit "
         "hits are demands beyond the torque limits before clipping; state violations are "
