@@ -86,7 +86,8 @@ def aprmpc_a_bar(robot: RobotModel, reference, Ts: float, options: dict | None =
                  ) -> np.ndarray:
     """APRMPC's ``ā`` [rad/s²] with ``options`` on ``reference``, without building it:
     zero without the tube; ``w_torque`` mapped over ``|M⁻¹|`` of the model along the
-    reference (the controller's certification horizon and stride); ``w_bound``; or the
+    reference at the middle of each sample (the controller's certification horizon and
+    stride); ``w_bound``; or the
     library's default (:func:`~aprmpc.control.tube.default_w_bound`)."""
     s = _settings(options)
     n = robot.nv
@@ -95,8 +96,10 @@ def aprmpc_a_bar(robot: RobotModel, reference, Ts: float, options: dict | None =
     if s.w_torque is not None:
         m_check = max(round(s.certify_horizon / Ts), s.Np + 1)
         stride = max(1, m_check // 200)
-        Minv = np.array([np.linalg.inv(robot.mass_matrix(reference(m * Ts)[0]))
-                         for m in range(0, m_check, stride)])
+        # at the middle of each sample, as the controller's model table has them
+        Minv = np.array([np.linalg.inv(robot.mass_matrix(
+            0.5 * (reference(m * Ts)[0] + reference((m + 1) * Ts)[0])))
+            for m in range(0, m_check, stride)])
         return torque_to_acceleration_bound(np.broadcast_to(
             np.asarray(s.w_torque, float), (n,)), Minv)
     if s.w_bound is not None:
