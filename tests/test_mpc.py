@@ -286,3 +286,24 @@ def test_every_arm_starts_and_enforces_the_terminal_set_after_the_start_up(name,
     assert ctrl.fallbacks == 0 and ctrl.soft_solves == 0
     assert np.all(rec.qp_status[late] == QP_OK)
     assert rec.meta["metrics"]["rmse_tail"] < 1e-3
+
+
+def test_without_a_terminal_set_the_controller_starts_says_so_and_tracks(caplog):
+    """A fast multi-sine on the xArm7 leaves no terminal box that is invariant for the
+    nonlinear arm and large enough for the certified disturbance: APRMPC starts anyway with
+    its terminal weight only, logs why, reports it in settings(), and tracks the nominal
+    plant (it used to refuse to start)."""
+    robot = aprmpc.load_robot("xarm7")
+    rng = np.random.default_rng(5)
+    n = robot.nv
+    half = 0.3 * np.minimum(robot.q_home - robot.q_min, robot.q_max - robot.q_home)
+    ref = aprmpc.MultiSine(rng.uniform(0.2, 1.0, (n, 2)) * half[:, None] / 2,
+                           rng.uniform(0.5, 2.0, (n, 2)), offset=robot.q_home)
+    ctrl = aprmpc.APRMPC(robot, ref, 0.01)
+    with caplog.at_level("WARNING", logger="aprmpc.control.mpc"):
+        rec = aprmpc.run(ctrl, aprmpc.Plant(robot), 2.0)
+    assert ctrl.terminal is None
+    assert ctrl.settings()["terminal_status"].startswith("none: the terminal set cannot")
+    assert any("no terminal set" in r.getMessage() for r in caplog.records)
+    assert rec.meta["metrics"]["rmse_tail"] < 1e-4
+    assert ctrl.fallbacks == 0

@@ -69,6 +69,20 @@ def verbosity(args: argparse.Namespace) -> int:
     return max(-1, min(2, level))
 
 
+class _CurrentStderr(logging.StreamHandler):
+    """A stream handler that writes to whatever ``sys.stderr`` is when it emits (a command
+    run twice in one process, under ``contextlib.redirect_stderr``, must not write to the
+    first call's closed stream)."""
+
+    @property  # type: ignore[override]
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
+
+
 def configure_logging(level: int) -> None:
     """Log aprmpc's messages to stderr at the level of the verbosity."""
     logger = logging.getLogger("aprmpc")
@@ -76,7 +90,7 @@ def configure_logging(level: int) -> None:
         logger.setLevel(logging.INFO if level == 1 else logging.DEBUG)
     handler = next((h for h in logger.handlers if getattr(h, "_aprmpc_cli", False)), None)
     if handler is None:
-        handler = logging.StreamHandler(sys.stderr)
+        handler = _CurrentStderr()
         handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
         handler._aprmpc_cli = True  # type: ignore[attr-defined]
         logger.addHandler(handler)

@@ -559,6 +559,8 @@ class RobustAdaptiveMPC(Controller):
             dres = np.maximum(dres, d)
         self._tight_slack = hN
         # terminal set
+        self.terminal_status = "set" if s.terminal_constraint and KV else (
+            "off" if not s.terminal_constraint else "none: no admissible checked point")
         if s.terminal_constraint and KV:
             c = self._terminal_c()
             try:
@@ -568,12 +570,14 @@ class RobustAdaptiveMPC(Controller):
                                              s.terminal_share)
                 self._shrink_for_nonlinearity(samples, c)
             except InfeasibleSettings as exc:
-                if s.tube:
-                    raise
-                # a baseline without the tube keeps no margin from the limits: it runs
-                # without a terminal set where the reference leaves it none
-                logger.warning("%s: no terminal set (%s)", self.name, exc)
+                # no box is admissible, invariant and large enough along this reference
+                # (a fast reference on a light distal link; a baseline without the tube
+                # keeps no margin from the limits): the controller runs with its terminal
+                # weight and no terminal set, and says so (settings()["terminal_status"])
+                logger.warning("%s: no terminal set, the terminal weight only (%s)",
+                               self.name, exc)
                 self.terminal = None
+                self.terminal_status = f"none: {exc}"
         else:
             self.terminal = None
         # terminal weight
@@ -1014,6 +1018,7 @@ class RobustAdaptiveMPC(Controller):
                 "adapted_joints": list(self._adapt_ids),
                 "tube_state_tightening_inf": (self.hx[-1].tolist()),
                 "terminal_beta": None if term is None else term.beta.tolist(),
+                "terminal_status": self.terminal_status,
                 "terminal_gamma": self.terminal_gamma}
 
 
