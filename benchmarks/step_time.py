@@ -1,8 +1,10 @@
 """Where the control step's time goes, and how it scales with the horizon and the arm.
 
-For every arm (three_link, ur5, panda) and horizon Np, each MPC (``aprmpc``, ``mpc``) runs
-a closed loop on the nominal plant tracking ``aprmpc.default_reference(robot)`` from rest
-at ``q_r(0)``. After the warm-up steps are dropped it reports, per step,
+For every arm (three_link, ur5, panda) and horizon Np, each MPC (``aprmpc``, ``mpc``) on its
+Python path (``backend="python"``: the phases below are its own; the compiled step is
+timed against it by ``benchmarks/backends.py``) runs a closed loop on the nominal plant
+tracking ``aprmpc.default_reference(robot)`` from rest at ``q_r(0)``. After the warm-up
+steps are dropped it reports, per step,
 
 * the wall time of ``controller.step`` (``info.compute_time``, "total") and of each of
   ``RobustAdaptiveMPC.PHASES`` (``controller.timings``), median and p99;
@@ -304,8 +306,12 @@ def _stats_us(samples: np.ndarray) -> dict[str, float]:
 
 def bench_mpc(name: str, robot, Np: int, duration: float, warmup: int) -> dict:
     ref = aprmpc.default_reference(robot)
-    timed = closed_loop(aprmpc.make_controller(name, robot, ref, TS, Np=Np), robot, duration)
-    replay = closed_loop(aprmpc.make_controller(name, robot, ref, TS, Np=Np), robot, duration,
+    # the Python path: its phases are timed and its QP objects replayed (the compiled
+    # step's times against it: benchmarks/backends.py)
+    timed = closed_loop(aprmpc.make_controller(name, robot, ref, TS, Np=Np, backend="python"),
+                        robot, duration)
+    replay = closed_loop(aprmpc.make_controller(name, robot, ref, TS, Np=Np, backend="python"),
+                         robot, duration,
                          capture=True)
     keep = slice(warmup, None)
     phases = timed["phases"][keep]

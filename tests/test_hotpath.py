@@ -144,7 +144,7 @@ def test_scenarios_horizons_and_estimators_step_the_same(ext, arms, name, scenar
                                                          settings):
     """Scenarios (payload pick-up: the inertial estimate moves, model rows are refreshed),
     horizons 5 / 10 / 40, the estimators, payload / link blocks."""
-    cp, cc = _assert_same_run(_arm(arms, name), scenario, duration, **settings)
+    cp, _ = _assert_same_run(_arm(arms, name), scenario, duration, **settings)
     if scenario == "payload_pickup":
         # the estimate was written into the model and the horizon's rows recomputed
         assert cp.table.computed > round(duration / TS) + cp.Np
@@ -155,7 +155,7 @@ def test_state_constraints_active_step_the_same(ext, arms):
     screened QP's solution leaves state rows and the full QP is solved at many steps."""
     robot = _arm(arms, "three_link")
     ref = aprmpc.MultiSine([0.5, 0.3, 2.6], [1.5, 1.2, 0.9])
-    cp, _ = _assert_same_run(robot, "disturbed", 4.0, ref, reference_projection=False)
+    _assert_same_run(robot, "disturbed", 4.0, ref, reference_projection=False)
     full = 0
     ctrl = aprmpc.APRMPC(robot, ref, TS, backend="python", reference_projection=False)
     plant = aprmpc.Plant(robot)
@@ -363,7 +363,7 @@ def test_backend_setting_is_checked_and_honoured(ext, arms, caplog):
     assert aprmpc.APRMPC(robot, ref, TS, backend="cpp").backend == "cpp"
     with pytest.raises(ValueError, match="backend"):
         aprmpc.APRMPC(robot, ref, TS, backend="fortran")
-    with pytest.raises(ValueError, match="backend='cpp'.*paper"):
+    with pytest.raises(ValueError, match=r"backend='cpp'.*paper"):
         aprmpc.APRMPC(robot, ref, TS, backend="cpp", estimator="paper")
     hotpath._warned.clear()
     with caplog.at_level(logging.WARNING, logger="aprmpc.control.hotpath"):
@@ -396,7 +396,7 @@ def test_another_pin_build_is_refused_at_import(ext, arms, monkeypatch, caplog):
     with caplog.at_level(logging.WARNING, logger="aprmpc.control.hotpath"):
         assert aprmpc.APRMPC(robot, ref, TS).backend == "python"
     assert any("compiled against pin 0.0.1" in r.getMessage() for r in caplog.records)
-    with pytest.raises(ValueError, match="pin 0.0.1"):
+    with pytest.raises(ValueError, match=r"pin 0\.0\.1"):
         aprmpc.APRMPC(robot, ref, TS, backend="cpp")
     monkeypatch.setattr(hotpath, "_loaded", None)
 

@@ -1,0 +1,152 @@
+"""The compiled step against the Python step: time per step, scaling in Np, same records.
+
+For each arm and horizon, APRMPC (default settings) runs the same closed loop twice per
+backend — ``backend="python"`` (the readable reference path, :mod:`aprmpc.control.mpc`) and
+``backend="cpp"`` (:mod:`aprmpc.control.hotpath`, one C++ call per step) — interleaved
+(python, cpp, python, cpp) so that a change of the machine's load hits both alike; the
+better of the two medians per backend is kept. It prints and writes
+``benchmarks/results/backends.json``:
+
+* the step's median and p99 wall time [µs] (``record.step_time``, first 50 steps dropped),
+  and the ratio python / cpp;
+* the largest torque difference between the two records, relative to the torque scale
+  (the two paths compute the same numbers in the same order; ProxQP's tolerance is the
+  bound that matters, 1e-9 relative here);
+* the log-log slope of the cpp step in Np (5 … 40);
+* the targets of issue 12: three-link Np = 10 median ≤ 60 µs, Panda Np = 10 median ≤ 200 µs
+  and p99 ≤ 2× its median, Panda Np = 40 under 2 ms, slope ≤ 1.1.
+
+Scenario ``peer_task`` by default (the peer comparison's task). Timings on a shared machine
+move by up to 2× between runs: the ratios of one run are what to read.
+
+    python benchmarks/backends.py                  # ~6 min on 2 cores
+    python benchmarks/backends.py --quick          # three-link and Panda at Np 10, 2 s
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+WARMUP = 50
+
+
+def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float) -> dict:
+    import aprmpc
+
+    robot = aprmpc.load_robot(arm)
+    ref = aprmpc.default_reference(robot)
+    ctrl = aprmpc.APRMPC(robot, ref, 0.01, Np=Np, backend=backend)
+    plant = aprmpc.Plant(robot, aprmpc.make_scenario(scenario, robot, seed=0).config)
+    rec = aprmpc.run(ctrl, plant, duration)
+    us = 1e6 * np.asarray(rec.step_time[WARMUP:], float)
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
+            "u": rec.u.copy(), "rmse_tail": rec.meta["metrics"]["rmse_tail"],
+            "used_cpp": getattr(ctrl, "_hotpath", None) is not None}
+
+
+def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
+    runs = {"python": [], "cpp": []}
+    for backend in ("python", "cpp", "python", "cpp"):
+        runs[backend].append(run_once(arm, Np, backend, scenario, duration))
+    best = {b: min(r, key=lambda x: x["median"]) for b, r in runs.items()}
+    u_py, u_cpp = runs["python"][0]["u"], runs["cpp"][0]["u"]
+    scale = float(np.max(np.abs(u_py))) + 1e-12
+    row = {"arm": arm, "Np": Np, "scenario": scenario,
+           "python_median_us": best["python"]["median"], "python_p99_us": best["python"]["p99"],
+           "cpp_median_us": best["cpp"]["median"], "cpp_p99_us": best["cpp"]["p99"],
+           "speedup": best["python"]["median"] / best["cpp"]["median"],
+           "max_rel_torque_difference": float(np.max(np.abs(u_py - u_cpp))) / scale,
+           "rmse_tail_python": runs["python"][0]["rmse_tail"],
+           "rmse_tail_cpp": runs["cpp"][0]["rmse_tail"],
+           "cpp_used": all(r["used_cpp"] for r in runs["cpp"])}
+    print(f"{arm:>10} Np={Np:>2}: python {row['python_median_us']:8.1f} µs "
+          f"(p99 {row['python_p99_us']:7.1f})  cpp {row['cpp_median_us']:7.1f} µs "
+          f"(p99 {row['cpp_p99_us']:7.1f})  ×{row['speedup']:4.1f}  "
+          f"max |Δu|/|u| {row['max_rel_torque_difference']:.1e}", flush=True)
+    return row
+
+
+def slope(rows: list[dict], arm: str) -> float | None:
+    pts = sorted((r["Np"], r["cpp_median_us"]) for r in rows if r["arm"] == arm)
+    if len(pts) < 2:
+        return None
+    Np, us = zip(*pts, strict=True)
+    return float(np.polyfit(np.log(Np), np.log(us), 1)[0])
+
+
+def targets(rows: list[dict], arms: list[str]) -> list[dict]:
+    def find(arm, Np):
+        return next((r for r in rows if r["arm"] == arm and r["Np"] == Np), None)
+
+    out = []
+    r = find("three_link", 10)
+    if r:
+        out.append(("three_link Np=10 cpp median <= 60 µs", r["cpp_median_us"], 60.0))
+    r = find("panda", 10)
+    if r:
+        out.append(("panda Np=10 cpp median <= 200 µs", r["cpp_median_us"], 200.0))
+        out.append(("panda Np=10 cpp p99 <= 2 x median", r["cpp_p99_us"] / r["cpp_median_us"],
+                    2.0))
+    r = find("panda", 40)
+    if r:
+        out.append(("panda Np=40 cpp median < 2000 µs", r["cpp_median_us"], 2000.0))
+    for arm in arms:
+        s = slope(rows, arm)
+        if s is not None:
+            out.append((f"{arm} cpp step log-log slope in Np <= 1.1", s, 1.1))
+    out.append(("records equal to 1e-9 of the torque scale",
+                max(r["max_rel_torque_difference"] for r in rows), 1e-9))
+    return [{"target": n, "value": v, "limit": lim, "ok": bool(v <= lim)} for n, v, lim in out]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--arms", nargs="+", default=["three_link", "ur5", "panda"])
+    ap.add_argument("--horizons", nargs="+", type=int, default=[5, 10, 20, 40])
+    ap.add_argument("--scenario", default="peer_task")
+    ap.add_argument("--duration", type=float, default=3.0)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/backends.json")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.arms, args.horizons, args.duration = ["three_link", "panda"], [10], 2.0
+    logging.getLogger("aprmpc").setLevel(logging.ERROR)
+    from threadpoolctl import threadpool_limits
+
+    import aprmpc
+    from aprmpc.control import hotpath
+    from aprmpc.records.atomic import atomic_write
+    from aprmpc.system_info import machine
+
+    ext, reason = hotpath.extension()
+    if ext is None:
+        print(f"backends: the compiled step is not available ({reason})", file=sys.stderr)
+        return 1
+    rows = []
+    with threadpool_limits(1):
+        for arm in args.arms:
+            for Np in args.horizons:
+                rows.append(bench(arm, Np, args.scenario, args.duration))
+    tg = targets(rows, args.arms)
+    print()
+    for t in tg:
+        print(f"{'PASS' if t['ok'] else 'MISS'}  {t['target']}: {t['value']:.3g} "
+              f"(limit {t['limit']:.3g})")
+    doc = {"aprmpc": aprmpc.__version__, "machine": machine(), "scenario": args.scenario,
+           "duration": args.duration, "rows": rows, "targets": tg}
+    text = json.dumps(doc, indent=1, default=str)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(args.out, lambda f: f.write(text.encode()))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
