@@ -83,6 +83,7 @@ double Estimator::forgetting(const Vec& y) {
     hold = std::max<long>(1, s.hold_steps);
   } else {
     e_slow += updates > 0 ? s.a_slow * (e - e_slow) : e;
+    e_slow = std::min(e_slow, s.floor_ratio * e_fast);
   }
   if (hold > 0) {
     hold -= 1;

@@ -18,7 +18,7 @@ struct CholeskyBody {  // aprmpc.model.inertial.CholeskyInertia
 
 struct EstimatorSpec {
   int n = 0, p = 0, order = 1, hold_steps = 1, block = 0;  // block: 0 none, 1 payload, 2 bodies
-  double Ts = 0.01, forget_slow = 1, forget_fast = 1, change_ratio = 25, a_fast = 0, a_slow = 0;
+  double Ts = 0.01, forget_slow = 1, forget_fast = 1, change_ratio = 25, floor_ratio = 4, a_fast = 0, a_slow = 0;
   bool has_bias = true;
   std::vector<int> cols, rest;  // regressor columns of the adapted bodies / of the others
   Vec pi_all0, R_diag, p0_diag, bias_bound;

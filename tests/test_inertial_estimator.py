@@ -194,6 +194,30 @@ def test_payload_mass_converges_within_two_seconds_of_the_pickup(pickup):
     assert np.all(np.abs(pickup[(t > 0.5) & (t < 3.0)]) <= 0.1)
 
 
+@pytest.mark.parametrize("arm", ["three_link", "ur5", "panda"])
+def test_a_released_payload_is_seen_as_a_change_and_forgotten(robots, arm):
+    """A payload held from t = 0 and released at 5 s: the release is detected (the start-up,
+    when the estimate is still at its prior, must not inflate the detector's baseline for
+    seconds: it once did, and the estimate then decayed with the 3 s memory, 0.44 kg of 3 kg
+    left at 10 s) and the estimate is below 10 % of the payload 2 s after the release."""
+    robot = robots[arm]
+    ref = aprmpc.default_reference(robot)
+    cfg = aprmpc.make_scenario("payload_release", robot).config
+    ctrl = aprmpc.APRMPC(robot, ref)
+    plant = aprmpc.Plant(robot, cfg)
+    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]))
+    mass = []
+    for k in range(700):
+        x = plant.step(ctrl.step(k * TS, x), TS)
+        mass.append(ctrl.inertial.masses()[0])
+    t = TS * np.arange(1, len(mass) + 1)
+    mass = np.array(mass)
+    assert ctrl.inertial.changes >= 1
+    assert np.all(np.abs(mass[(t > 3.0) & (t < 5.0)] - cfg.payload_mass)
+                  <= 0.1 * cfg.payload_mass)
+    assert np.all(mass[t >= 7.0] <= 0.1 * cfg.payload_mass)
+
+
 @pytest.mark.slow
 def test_parameters_cut_the_prediction_error_with_the_bias_off(three_link):
     """With the bias off, on the payload run the adapted model's one-step prediction error

@@ -245,7 +245,7 @@ def spec(ctrl) -> dict:
 def _estimator_spec(est, Ts: float) -> dict:
     """The constants and the state of an :class:`InertialEstimator` (the state arrays are
     written in place by the C++ step)."""
-    from .inertial_estimator import PayloadBlock
+    from .inertial_estimator import FLOOR_RATIO, PayloadBlock
 
     block = est.block
     if est.last_residual.base is not None or not est.last_residual.flags.writeable:
@@ -256,7 +256,8 @@ def _estimator_spec(est, Ts: float) -> dict:
         "est_hold_steps": max(1, round(est.change_hold / est.Ts)),
         "est_block": 0 if block is None else (1 if isinstance(block, PayloadBlock) else 2),
         "est_forget_slow": float(est._forget_slow), "est_forget_fast": float(est._forget_fast),
-        "est_change_ratio": float(est.change_ratio), "est_a_fast": float(est._a_fast),
+        "est_change_ratio": float(est.change_ratio),
+        "est_floor_ratio": FLOOR_RATIO, "est_a_fast": float(est._a_fast),
         "est_a_slow": float(est._a_slow),
         "est_cols": [int(c) for c in est.cols], "est_rest": [int(c) for c in est.rest],
         "est_pi_all0": _f(est.pi_all0), "est_R_diag": _f(np.diag(est.R)),

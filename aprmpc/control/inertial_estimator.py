@@ -44,6 +44,10 @@ import pinocchio as pin
 
 from ..model.inertial import N_PARAMS, CholeskyInertia, all_parameters, body_columns
 
+#: the slow residual average of the change detection is kept below this multiple of the fast
+#: one (InertialEstimator._forgetting)
+FLOOR_RATIO = 4.0
+
 
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
@@ -247,7 +251,8 @@ class InertialEstimator:
         (over ~3 samples) of the parameters' normalised residual energy exceeds this
         multiple of its slow average (over ~2 s); the short memory is then used for
         ``change_hold`` seconds. A disturbance that is always there raises both
-        averages and is no change.
+        averages and is no change. The slow average is kept below ``FLOOR_RATIO`` (4)
+        times the fast one, so a start-up transient does not hide a later change.
     change_hold : float
         How long [s] the short memory is kept after a detection.
     bias : bool
@@ -375,8 +380,12 @@ class InertialEstimator:
                 self.changes += 1
             self._hold = max(1, round(self.change_hold / self.Ts))
         else:
-            # the slow average learns only while no change is detected
+            # the slow average learns only while no change is detected, and never stays
+            # above FLOOR_RATIO times the fast one: a start-up transient (a payload held
+            # from t = 0, the estimate still at its prior) left it inflated for seconds,
+            # and a payload released then went unseen
             self._e_slow += self._a_slow * (e - self._e_slow) if self.updates > 0 else e
+            self._e_slow = min(self._e_slow, FLOOR_RATIO * self._e_fast)
         if self._hold > 0:
             self._hold -= 1
             return self._forget_fast
