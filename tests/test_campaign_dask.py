@@ -132,8 +132,9 @@ def test_embedded_cluster_gives_the_rows_of_the_in_process_run(tmp_path):
 
 def test_interrupted_campaign_resumes_where_it_stopped(tmp_path):
     """SIGINT a campaign mid-way: it exits 130 keeping the finished rows; the same command
-    again runs only the rest; every run ends with exactly one row."""
-    cfg = _write(tmp_path, runs=12, duration=1.5)
+    again runs only the rest; every run ends with exactly one row. (Sized to take ~40 s on
+    one worker: 24 runs of 1.5 s once finished before the signal arrived.)"""
+    cfg = _write(tmp_path, runs=60, duration=3.0)
     out = tmp_path / "out"
     cmd = [sys.executable, str(ROOT / "scripts" / "campaign.py"), "--config", str(cfg),
            "--out", str(out), "--workers", "1", "--batch-size", "2", "--quiet"]
