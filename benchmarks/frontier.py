@@ -4,15 +4,22 @@ Each controller's one smoothness knob is its closed-loop bandwidth ``ω`` [rad/s
 over the same values for all of them:
 
 ========= ==============================================================================
-aprmpc    ``r_weight = q_weight / ω⁴`` (the LQ bandwidth of a double integrator with the
-          MPC's position weight) and ``bias_bandwidth = ω``
+aprmpc    ``kf_bandwidth = ω`` (the ancillary loop, whose cost-to-go is the terminal
+          weight), ``r_weight = q_weight / ω⁴`` (the LQ bandwidth of a double integrator
+          with the MPC's position weight) and ``bias_bandwidth = ω``
 ofmpc     the same (offset-free MPC: the bias estimate alone)
-mpc       ``r_weight = q_weight / ω⁴``
+mpc       ``kf_bandwidth = ω``, ``r_weight = q_weight / ω⁴``
 ctc       ``Kp = ω²``, ``Kd = 2ω`` (critically damped)
 pid-fair  ``bandwidth = ω`` (triple pole at −ω)
 ========= ==============================================================================
 
-(the paper's PID has fixed gains and is unstable on this arm). Every run is 10 s on the
+(the paper's PID has fixed gains and is unstable on this arm). ``r_weight`` alone barely
+moves the MPCs: over a 0.1 s horizon their feedback is set by the terminal weight — the
+cost-to-go of the ancillary loop at ``kf_bandwidth`` — and the first-move gain of APRMPC's
+QP on the paper's arm was 1.17e4 N·m/rad at ``r_weight = 1e4`` and 1.07e4 at ``16`` (joint
+1), so sweeping ``r_weight`` alone swept the bias filter and little else. Below
+``1/((Np − 1) T_s)`` APRMPC's terminal set does not exist for its ``W`` and it runs with the
+terminal weight alone (the table says so). Every run is 10 s on the
 paper's arm from rest; the tail is the second half, and both metrics are taken over it —
 RMSE of the true joint positions [rad] and IAFV = Σ|Δu| [N·m] — so the start-up transient
 (the same for every controller: at rest behind a moving reference) does not dominate the
@@ -36,7 +43,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("aprmpc", "ofmpc", "mpc", "ctc", "pid-fair")
-BANDWIDTHS = (1.0, 1.5, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0, 30.0, 50.0)
+BANDWIDTHS = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.0, 15.0, 20.0, 30.0, 50.0)
 SCENARIOS = ("disturbed", "payload_pickup")
 Q_WEIGHT = 1e4
 
@@ -44,9 +51,9 @@ Q_WEIGHT = 1e4
 def knob(controller: str, w: float) -> dict:
     """The controller's options at bandwidth ``w`` [rad/s]."""
     if controller in ("aprmpc", "ofmpc"):
-        return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": w}
+        return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": w, "kf_bandwidth": w}
     if controller == "mpc":
-        return {"r_weight": Q_WEIGHT / w**4}
+        return {"r_weight": Q_WEIGHT / w**4, "kf_bandwidth": w}
     if controller == "ctc":
         return {"kp": w * w, "kd": 2.0 * w}
     if controller == "pid-fair":
@@ -73,9 +80,44 @@ def run_one(spec: dict) -> dict:
     plant = aprmpc.Plant(robot, aprmpc.make_scenario(spec["scenario"], robot, seed=0).config)
     rec = aprmpc.run(ctrl, plant, spec["duration"])
     m = rec.meta["metrics"]
+    term = ctrl.settings().get("terminal_status") if hasattr(ctrl, "terminal") else None
     row.update(status=rec.meta["status"], rmse_tail=m["rmse_tail"], iafv_tail=m["iafv_tail"],
-               iafv=m["iafv"], rmse=m["rmse"])
+               iafv=m["iafv"], rmse=m["rmse"],
+               terminal="–" if term is None else str(term).split(":")[0])
     return row
+
+
+def reference_floor(scenario: str, duration: float, Ts: float = 0.01) -> float:
+    """Tail IAFV [N·m] of the torque a perfect tracker applies: the plant's own inverse
+    dynamics along the reference, sampled every ``Ts`` (what no controller that tracks can
+    go below, measurement noise apart)."""
+    import numpy as np
+
+    import aprmpc
+
+    robot = aprmpc.load_robot("three_link")
+    ref = aprmpc.default_reference(robot)
+    plant = aprmpc.Plant(robot, aprmpc.make_scenario(scenario, robot, seed=0).config)
+    t = Ts * np.arange(round(duration / Ts))
+    q, v, a = ref.sample(t)
+    tau = np.array([plant.inverse_dynamics(tk, qk, vk, ak)
+                    for tk, qk, vk, ak in zip(t, q, v, a, strict=True)])
+    tail = tau[len(t) // 2:]
+    return float(np.abs(np.diff(tail, axis=0)).sum())
+
+
+def _random_torque(scenario: str) -> str:
+    """The scenario's per-sample random torque, in words."""
+    import numpy as np
+
+    import aprmpc
+
+    robot = aprmpc.load_robot("three_link")
+    tn = np.atleast_1d(np.asarray(aprmpc.make_scenario(scenario, robot, seed=0).config
+                                  .torque_noise, dtype=float))
+    if not np.any(tn):
+        return "none in this scenario"
+    return "uniform ±" + "/".join(f"{x:g}" for x in tn) + " N·m held over each sample"
 
 
 def dominance(rows: list[dict]) -> list[dict]:
@@ -157,14 +199,20 @@ def main(argv: list[str] | None = None) -> int:
         verdict += len(bad)
         rel = Path("figures") / name if not args.quick else Path(name)
         parts.append(f"\n## {sc}\n\n![frontier {sc}]({rel.as_posix()})\n")
+        floor = reference_floor(sc, duration)
+        parts.append(f"A perfect tracker's torque (the plant's inverse dynamics along the "
+                     f"reference, sampled every 10 ms) has a tail IAFV of **{floor:.0f} N·m**; "
+                     "what a controller adds is its reaction to what it cannot predict — "
+                     "measurement noise, the plant's per-sample random torque "
+                     f"({_random_torque(sc)}) — and its own transients.\n")
         parts.append("| controller | ω [rad/s] | tail RMSE [rad] | tail IAFV [N·m] | "
-                     "whole-run IAFV [N·m] |\n|---|---|---|---|---|")
+                     "whole-run IAFV [N·m] | terminal set |\n|---|---|---|---|---|---|")
         for r in sub:
             if r["status"] != "complete":
                 parts.append(f"| {r['controller']} | {r['w']:g} | {r['status']} | | |")
                 continue
             parts.append(f"| {r['controller']} | {r['w']:g} | {r['rmse_tail']:.3e} | "
-                         f"{r['iafv_tail']:.0f} | {r['iafv']:.0f} |")
+                         f"{r['iafv_tail']:.0f} | {r['iafv']:.0f} | {r.get('terminal', '–')} |")
         if bad:
             parts.append("\n**Not dominated by APRMPC** (no APRMPC point at most as large in "
                          "both):\n")

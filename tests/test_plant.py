@@ -9,6 +9,7 @@ import pytest
 
 import aprmpc
 from aprmpc import DimensionError, NonFiniteError, Plant, PlantConfig, RobotModel
+from aprmpc.sim.disturbances import MultiSineDisturbance
 
 G = 9.8  # the three-link arm's gravity
 TS = 0.01
@@ -476,3 +477,34 @@ def test_load_robot_plant_roundtrip_on_panda(panda):
 def test_aprmpc_exports_plant():
     """Plant and PlantConfig are exported at package level."""
     assert aprmpc.Plant is Plant and aprmpc.PlantConfig is PlantConfig
+
+
+# --------------------------------------------------------------------------- inverse dynamics
+@pytest.mark.parametrize("carried", [False, True])
+def test_inverse_dynamics_gives_the_plant_the_asked_acceleration(three_link, carried):
+    """Held over a short step, the plant's inverse-dynamics torque (payload, link-mass error,
+    friction and a disturbance) produces the acceleration it was computed for."""
+    n = three_link.nv
+    dist = MultiSineDisturbance([[5.0], [8.0], [2.0]], [[3.0], [5.0], [7.0]],
+                                       [[0.0], [1.0], [2.0]])
+    cfg = PlantConfig(mass_scale={3: 1.2}, payload_mass=2.0, payload_pickup=1.0,
+                      viscous=1.5, coulomb=2.0, coulomb_eps=0.05, disturbance=dist,
+                      saturate=False)
+    plant = Plant(three_link, cfg)
+    t0 = 2.0 if carried else 0.5
+    x0 = _start(three_link)
+    a = np.array([0.7, -1.1, 2.0])
+    tau = plant.inverse_dynamics(t0, x0[:n], x0[n:], a)
+    plant.reset(x0, t0=t0)
+    h = 1e-5
+    plant.step(tau, h)
+    np.testing.assert_allclose((plant.x[n:] - x0[n:]) / h, a, atol=2e-3)
+    # the payload and the friction are really in it: the nominal RNEA differs
+    nominal = pin.rnea(three_link.model, three_link.model.createData(), x0[:n], x0[n:], a)
+    assert np.max(np.abs(tau - nominal)) > 1.0
+
+
+def test_inverse_dynamics_names_a_bad_argument(three_link):
+    plant = Plant(three_link)
+    with pytest.raises(DimensionError, match="a"):
+        plant.inverse_dynamics(0.0, np.zeros(3), np.zeros(3), np.zeros(2))

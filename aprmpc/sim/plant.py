@@ -422,6 +422,19 @@ class Plant:
             raise DimensionError(f"disturbance must return shape ({self.nv},), got {w.shape}")
         return w
 
+    def inverse_dynamics(self, t: float, q: np.ndarray, v: np.ndarray,
+                         a: np.ndarray) -> np.ndarray:
+        """The actuator torque [N·m] that gives the rigid plant the acceleration ``a``
+        [rad/s²] at ``(t, q, v)``: the true model's RNEA (the payload counted while it is
+        carried) minus friction and the disturbance (no lag, elasticity or per-sample
+        random torque). Along a reference it is the torque a perfect tracker applies."""
+        n = self.nv
+        q, v, a = (as_vector(z, n, name) for z, name in ((q, "q"), (v, "v"), (a, "a")))
+        model = self._model_with
+        if self._switching and not self.config.payload_attached(t):
+            model = self._model_without
+        return pin.rnea(model, model.createData(), q, v, a) - self.external_torque(t, q, v)
+
     def friction_torque(self, v: np.ndarray) -> np.ndarray:
         """Viscous plus smoothed Coulomb friction torque at speed ``v`` [N·m]."""
         return -(self._viscous * v + self._coulomb * np.tanh(v / self.config.coulomb_eps))
