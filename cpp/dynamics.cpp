@@ -1,4 +1,5 @@
 #include <pinocchio/algorithm/aba-derivatives.hpp>
+#include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <stdexcept>
 
@@ -24,6 +25,12 @@ void Dynamics::rnea(const double* q, const double* v, const double* a, double* t
   const int n = impl_->model->nv;
   pinocchio::rnea(*impl_->model, impl_->data, CVecMap(q, n), CVecMap(v, n), CVecMap(a, n));
   Eigen::Map<Eigen::VectorXd>(tau, n) = impl_->data.tau;
+}
+
+void Dynamics::aba(const double* q, const double* v, const double* tau, double* a) {
+  const int n = impl_->model->nv;
+  pinocchio::aba(*impl_->model, impl_->data, CVecMap(q, n), CVecMap(v, n), CVecMap(tau, n));
+  Eigen::Map<Eigen::VectorXd>(a, n) = impl_->data.ddq;
 }
 
 void Dynamics::aba_derivatives(const double* q, const double* v, const double* tau,

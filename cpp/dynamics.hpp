@@ -22,6 +22,8 @@ class Dynamics {
 
   int nv() const;
   int nbodies() const;  // njoints - 1
+  // a = ABA(q, v, tau)   (nv): the forward dynamics
+  void aba(const double* q, const double* v, const double* tau, double* a);
   // tau = RNEA(q, v, a)   (nv)
   void rnea(const double* q, const double* v, const double* a, double* tau);
   // Y = computeJointTorqueRegressor(q, v, a)   (nv x 10 nbodies)

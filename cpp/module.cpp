@@ -5,6 +5,7 @@
 #include <proxsuite/config.hpp>
 
 #include "hotpath.hpp"
+#include "plant.hpp"
 
 namespace hp {
 namespace {
@@ -93,6 +94,58 @@ nb::dict condense(CArr A, CArr B, CArr D, CArr e0, CArr Qstack, CArr R, nb::obje
   return out;
 }
 
+Vec as_vec(const CArr& a, long n, const char* name) {
+  if (static_cast<long>(a.size()) != n)
+    throw std::invalid_argument(std::string(name) + ": wrong size");
+  return CMapV(a.data(), n);
+}
+
+// PlantRK4's spec from the Python plant's arrays
+PlantSpec plant_spec(CArr viscous, CArr coulomb, double eps, CArr amp,
+                     CArr freq, CArr phase, CArr lag_mask, CArr lag_safe, CArr elastic, CArr K,
+                     CArr D, CArr Jm_safe) {
+  const long n = static_cast<long>(viscous.size());
+  PlantSpec s;
+  s.viscous = as_vec(viscous, n, "viscous");
+  s.coulomb = as_vec(coulomb, n, "coulomb");
+  s.coulomb_eps = eps;
+  const long K_ = amp.ndim() == 2 ? static_cast<long>(amp.shape(1)) : 0;
+  s.amp = as_mat(amp, K_ ? n : 0, K_);
+  s.freq = as_mat(freq, K_ ? n : 0, K_);
+  s.phase = as_mat(phase, K_ ? n : 0, K_);
+  s.lag_mask = as_vec(lag_mask, n, "lag_mask");
+  s.lag_safe = as_vec(lag_safe, n, "lag_safe");
+  s.elastic = as_vec(elastic, n, "elastic");
+  s.K = as_vec(K, n, "K");
+  s.D = as_vec(D, n, "D");
+  s.Jm_safe = as_vec(Jm_safe, n, "Jm_safe");
+  return s;
+}
+
+using MArr = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
+
+void plant_rigid(PlantRK4& p, double t, MArr q, MArr v, CArr tau, double length, int steps) {
+  const size_t n = static_cast<size_t>(p.nv());
+  if (q.size() != n || v.size() != n || tau.size() != n)
+    throw std::invalid_argument("q, v, tau: wrong size");
+  p.rigid(t, q.data(), v.data(), tau.data(), length, steps);
+}
+
+void plant_aug(PlantRK4& p, double t, MArr y, CArr tau_cmd, nb::object factor, CArr ext,
+               double length, int steps, MArr delivered) {
+  const size_t n = static_cast<size_t>(p.nv());
+  if (y.size() != 5 * n || tau_cmd.size() != n || ext.size() != n || delivered.size() != n)
+    throw std::invalid_argument("y, tau_cmd, ext, delivered: wrong size");
+  const double* fac = nullptr;
+  CArr fa;
+  if (!factor.is_none()) {
+    fa = nb::cast<CArr>(factor);
+    if (fa.size() != n) throw std::invalid_argument("factor: wrong size");
+    fac = fa.data();
+  }
+  p.aug(t, y.data(), tau_cmd.data(), fac, ext.data(), length, steps, delivered.data());
+}
+
 nb::list take_calls(Hotpath& h) {
   nb::list out;
   for (const QPCall& c : h.calls) {
@@ -128,6 +181,24 @@ NB_MODULE(_hotpath, m) {
   m.def("zoh", &zoh, nb::arg("Aq"), nb::arg("Av"), nb::arg("Minv"), nb::arg("c"), nb::arg("Ts"));
   m.def("condense", &condense, nb::arg("A"), nb::arg("B"), nb::arg("D"), nb::arg("e0"),
         nb::arg("Qstack"), nb::arg("R"), nb::arg("V2_inv").none(), nb::arg("brake_c").none());
+  nb::class_<PlantRK4>(m, "PlantRK4")
+      .def("__init__",
+           [](PlantRK4* self, nb::handle model, CArr viscous, CArr coulomb, double eps, CArr amp,
+              CArr freq, CArr phase, CArr lag_mask, CArr lag_safe, CArr elastic, CArr K, CArr D,
+              CArr Jm_safe) {
+             new (self) PlantRK4(model.ptr(), plant_spec(viscous, coulomb, eps, amp, freq, phase,
+                                                         lag_mask, lag_safe, elastic, K, D,
+                                                         Jm_safe));
+           },
+           nb::arg("model"), nb::arg("viscous"), nb::arg("coulomb"), nb::arg("coulomb_eps"),
+           nb::arg("amplitude"), nb::arg("frequency"), nb::arg("phase"), nb::arg("lag_mask"),
+           nb::arg("lag_safe"), nb::arg("elastic"), nb::arg("K"), nb::arg("D"),
+           nb::arg("Jm_safe"))
+      .def("rigid", &plant_rigid, nb::arg("t"), nb::arg("q"), nb::arg("v"), nb::arg("tau"),
+           nb::arg("length"), nb::arg("steps"))
+      .def("aug", &plant_aug, nb::arg("t"), nb::arg("y"), nb::arg("tau_cmd"),
+           nb::arg("factor").none(), nb::arg("ext"), nb::arg("length"), nb::arg("steps"),
+           nb::arg("delivered"));
   nb::class_<Hotpath>(m, "Hotpath", nb::type_slots(hp_slots))
       .def(nb::init<nb::dict>(), nb::arg("spec"))
       .def("step", &Hotpath::step, nb::arg("t"), nb::arg("x"))

@@ -185,6 +185,25 @@ def _payload_site(robot: RobotModel, model: pin.Model) -> tuple[int, pin.SE3]:
     return frame.parentJoint, frame.placement
 
 
+def _multisine(dist, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(amplitude, frequency, phase)``, each (n, K), of a disturbance the compiled
+    integrator evaluates itself (None, a multi-sine, a sinusoid), else None."""
+    from .disturbances import MultiSineDisturbance
+    from .scenarios import SinusoidalDisturbance
+
+    if dist is None:
+        z = np.zeros((n, 0))
+        return z, z, z
+    if type(dist) is MultiSineDisturbance and dist.amplitude.shape[0] == n:
+        parts = (dist.amplitude, dist.frequency, dist.phase)
+    elif type(dist) is SinusoidalDisturbance and dist.amplitude.shape == (n,):
+        parts = (dist.amplitude[:, None], np.broadcast_to(dist.frequency, (n,))[:, None],
+                 np.broadcast_to(dist.phase, (n,))[:, None])
+    else:
+        return None
+    return tuple(np.ascontiguousarray(p, dtype=float) for p in parts)
+
+
 def _nonneg(value, n: int, name: str) -> np.ndarray:
     arr = broadcast_vector(value, n, name)
     if np.any(arr < 0):
@@ -202,6 +221,13 @@ class Plant:
     config : PlantConfig, optional
         Mismatch, friction, disturbance, noise, actuator, faults; the nominal plant by
         default.
+    backend : {"auto", "cpp", "python"}
+        Where the RK4 substeps run: the compiled extension (``aprmpc._hotpath.PlantRK4``,
+        the same arithmetic as :meth:`_rk4_rigid_py` / :meth:`_rk4_aug_py`, about ten times
+        faster) or Python. ``auto`` takes the compiled one when it is built and the
+        disturbance is ``None``, a :class:`~aprmpc.sim.disturbances.MultiSineDisturbance` or a
+        :class:`~aprmpc.sim.scenarios.SinusoidalDisturbance` (any other callable is called
+        from Python); ``APRMPC_HOTPATH_DISABLE=1`` makes ``auto`` take Python.
 
     Attributes
     ----------
@@ -226,7 +252,8 @@ class Plant:
         parent joint: the last link of a serial arm).
     """
 
-    def __init__(self, robot: RobotModel, config: PlantConfig | None = None) -> None:
+    def __init__(self, robot: RobotModel, config: PlantConfig | None = None,
+                 backend: str = "auto") -> None:
         self.robot = robot
         self.config = config = config or PlantConfig()
         if not config.dt > 0:
@@ -273,7 +300,37 @@ class Plant:
         self._delay = int(delay)
         self._init_faults(config, n)
         self._stiff = self._has_friction or self._augmented
+        self._compiled = self._make_compiled(backend)
+        #: ``"cpp"`` or ``"python"``: where the integration runs
+        self.backend = "cpp" if self._compiled else "python"
         self.reset(np.zeros(2 * n))
+
+    def _make_compiled(self, backend: str) -> dict | None:
+        """One ``PlantRK4`` per model of the plant (with and without the payload), or None
+        for the Python integration (see ``backend``)."""
+        import os
+
+        from ..control import hotpath
+
+        if backend not in hotpath.BACKENDS:
+            raise ValueError(f"backend must be one of {hotpath.BACKENDS}, got {backend!r}")
+        if backend == "python" or (backend == "auto" and os.environ.get(hotpath.ENV_DISABLE)):
+            return None
+        ext, why = hotpath.extension()
+        dist = _multisine(self.config.disturbance, self.nv)
+        if ext is None or dist is None:
+            if backend == "cpp":
+                raise RuntimeError(why or "backend='cpp' needs a disturbance that is None, a "
+                                   "MultiSineDisturbance or a SinusoidalDisturbance, got "
+                                   f"{self.config.disturbance!r}")
+            return None
+        models = [self._model_with] + ([self._model_without] if self._switching else [])
+        f = np.asarray
+        return {id(m): ext.PlantRK4(m, self._viscous, self._coulomb,
+                                    float(self.config.coulomb_eps), *dist,
+                                    f(self._lag_mask, float), self._lag_safe,
+                                    f(self._elastic, float), self._K, self._D, self._Jm_safe)
+                for m in models}
 
     # ------------------------------------------------------------------ set-up
     def _init_actuators(self, config: PlantConfig, n: int) -> None:
@@ -543,6 +600,15 @@ class Plant:
         return pin.aba(self.model, self.data, q, v, tau)
 
     def _rk4_rigid(self, t, q, v, tau, length, steps):
+        """``(q, v)`` after ``steps`` RK4 steps over ``length`` [s] under ``tau``."""
+        if self._compiled is not None:
+            q, v = np.array(q, dtype=float), np.array(v, dtype=float)
+            self._compiled[id(self.model)].rigid(t, q, v, np.ascontiguousarray(tau, float),
+                                                 length, steps)
+            return q, v
+        return self._rk4_rigid_py(t, q, v, tau, length, steps)
+
+    def _rk4_rigid_py(self, t, q, v, tau, length, steps):
         f = self._f
         h = length / steps
         for _ in range(steps):
@@ -579,6 +645,18 @@ class Plant:
         return np.concatenate([v, a, thd, dthd, dta]), out
 
     def _rk4_aug(self, t, y, tau_cmd, factor, ext, length, steps):
+        """``(y, ∫ delivered torque)`` after ``steps`` RK4 steps of the augmented state."""
+        if self._compiled is not None:
+            y = np.array(y, dtype=float)
+            delivered = np.zeros(self.nv)
+            fac = None if factor is None else np.ascontiguousarray(factor, float)
+            self._compiled[id(self.model)].aug(t, y, np.ascontiguousarray(tau_cmd, float), fac,
+                                               np.ascontiguousarray(ext, float), length, steps,
+                                               delivered)
+            return y, delivered
+        return self._rk4_aug_py(t, y, tau_cmd, factor, ext, length, steps)
+
+    def _rk4_aug_py(self, t, y, tau_cmd, factor, ext, length, steps):
         f = self._f_aug
         h = length / steps
         delivered = np.zeros(self.nv)
