@@ -81,3 +81,27 @@ def test_auto_takes_the_compiled_integration_when_it_can(three_link, monkeypatch
 def test_bad_backend_is_named(three_link):
     with pytest.raises(ValueError, match="backend"):
         Plant(three_link, backend="fortran")
+
+
+@pytest.mark.parametrize("arm", ["three_link", "panda"])
+def test_compiled_rk4_sampler_equals_python(arm):
+    """``rk4_sampler`` (the controllers' one-sample RK4 of their own model) by the compiled
+    integrator equals :func:`rk4_sample`, and follows edits of the model's inertias."""
+    from aprmpc.model.inertial import set_body_parameters
+    from aprmpc.model.integrate import rk4_sample, rk4_sampler
+
+    robot = aprmpc.load_robot(arm)
+    model = robot.model.copy()
+    n = robot.nv
+    fast, slow = rk4_sampler(model), rk4_sampler(model, compiled=False)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x = np.concatenate([robot.q_home + rng.uniform(-0.3, 0.3, n), rng.uniform(-1, 1, n)])
+        tau = 0.1 * robot.tau_max * rng.uniform(-1, 1, n)
+        ref = rk4_sample(model, model.createData(), x, tau, TS)
+        np.testing.assert_allclose(fast(x, tau, TS), ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+        np.testing.assert_allclose(slow(x, tau, TS), ref, rtol=0, atol=0)
+        j = model.njoints - 1
+        pi = model.inertias[j].toDynamicParameters()
+        pi[0] *= 1.5
+        set_body_parameters(model, (j,), pi)

@@ -506,9 +506,9 @@ class RobustAdaptiveMPC(Controller):
         hN = self.hx[Np]
         bias_t = self.bias_term * (s.estimator in ("physical", "bias"))
         rows = []
-        from ..model.integrate import rk4_sample
+        from ..model.integrate import rk4_sampler
 
-        data = self.model.createData()
+        rk4 = rk4_sampler(self.model)
         for smp in samples:
             xr, K = smp["xr"], smp["K"]
             ut = smp["u_tight"] + np.abs(K @ g.V) @ self.eps
@@ -516,8 +516,7 @@ class RobustAdaptiveMPC(Controller):
             raw_v = self.x_hi[n:] - np.abs(xr[n:])
             # the terminal law's one-step residual along the reference, of the linear rows
             # and of the arm itself (they differ at O(Ts³): the invariance must hold for both)
-            d_nl = rk4_sample(self.model, data, xr, smp["u"] + smp["v_term"], self.Ts) \
-                - smp["xr_next"]
+            d_nl = rk4(xr, smp["u"] + smp["v_term"], self.Ts) - smp["xr_next"]
             dz = np.maximum(np.abs(g.V_inv @ smp["D_res"]), np.abs(g.V_inv @ d_nl))
             rows.append((smp, raw_u, raw_v, raw_u - ut - bias_t, raw_v - hN[n:], dz))
         raw_u, raw_v, tight_u, tight_v, dz = (np.array([r[i] for r in rows]) for i in range(1, 6))
@@ -661,10 +660,10 @@ class RobustAdaptiveMPC(Controller):
         components far from their minimum shrink most: the second-order terms come from
         the large ones, and a uniform shrink took small components below their minimum
         first (SO-100, TALOS arm)."""
-        from ..model.integrate import rk4_sample
+        from ..model.integrate import rk4_sampler
 
         term, g = self.terminal, self.gain
-        data = self.model.createData()
+        rk4 = rk4_sampler(self.model)
         room = (np.diag(np.abs(g.poles)) + self.delta_A_cert) @ c
         nx = self.nx
         signs = np.vstack([np.eye(nx), -np.eye(nx),
@@ -678,8 +677,7 @@ class RobustAdaptiveMPC(Controller):
             for smp in points:
                 for sg in signs:
                     e = g.V @ (sg * term.beta)
-                    x1 = rk4_sample(self.model, data, smp["xr"] + e,
-                                    smp["u"] + smp["v_term"] + smp["K"] @ e, self.Ts)
+                    x1 = rk4(smp["xr"] + e, smp["u"] + smp["v_term"] + smp["K"] @ e, self.Ts)
                     if np.any(np.abs(g.V_inv @ (x1 - smp["xr_next"])) + room > term.beta):
                         ok = False
                         break

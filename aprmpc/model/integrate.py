@@ -24,3 +24,31 @@ def rk4_sample(model: pin.Model, data: pin.Data, x: np.ndarray, tau: np.ndarray,
         q = q + (h / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
         v = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
     return np.concatenate([q, v])
+
+
+def rk4_sampler(model: pin.Model, compiled: bool = True):
+    """``sample(x, tau, Ts, substeps=10)``: :func:`rk4_sample` of ``model`` (its inertias as
+    they are at each call), by the compiled plant integrator
+    (``aprmpc._hotpath.PlantRK4``, the same arithmetic) when it is built and ``compiled``,
+    else in Python. ``model`` must outlive the returned function (it holds a reference)."""
+    ext = None
+    if compiled:
+        import os
+
+        from ..control import hotpath
+
+        if not os.environ.get(hotpath.ENV_DISABLE):
+            ext = hotpath.extension()[0]
+    n = model.nv
+    if ext is None or model.nq != n:
+        data = model.createData()
+        return lambda x, tau, Ts, substeps=10: rk4_sample(model, data, x, tau, Ts, substeps)
+    z, zn = np.zeros(n), np.zeros((n, 0))
+    integ = ext.PlantRK4(model, z, z, 1.0, zn, zn, zn, z, np.ones(n), z, z, z, np.ones(n))
+
+    def sample(x, tau, Ts, substeps=10, _keep=model):
+        q, v = np.array(x[:n], dtype=float), np.array(x[n:], dtype=float)
+        integ.rigid(0.0, q, v, np.ascontiguousarray(tau, dtype=float), Ts, substeps)
+        return np.concatenate([q, v])
+
+    return sample
