@@ -39,7 +39,8 @@ endif()
 nanobind_add_module(_hotpath NB_STATIC NOMINSIZE ${_nostrip}
   cpp/module.cpp      # bindings, versions
   cpp/hotpath.cpp     # the step: bookkeeping, bounds, solves, outputs, Python mirrors
-  cpp/table.cpp       # one model-table row: RNEA, regressor columns, ABA derivatives, ZOH, ...
+  cpp/table.cpp       # the model table from C++: ensure, a row with the tube terms and checks
+  cpp/row.cpp         # one model-table row: RNEA, regressor columns, ABA derivatives, ZOH, ...
   cpp/condense.cpp    # condensing by stage recursion, Hessian by block recursion
   cpp/kernels.cpp     # ZOH with the [[0, I], [A_q, A_v]] structure, small dense helpers
   cpp/estimator.cpp   # RLS with variable forgetting, payload / log-Cholesky blocks, bias filter

@@ -197,6 +197,19 @@ Hotpath::Hotpath(nb::dict d) {
   dyn_ = std::make_unique<Dynamics>(model_obj_.ptr());
   if (dyn_->nv() != n) throw std::invalid_argument("hot path spec: nv mismatch");
   zoh_ = std::make_unique<Zoh>(n, Ts_);
+  {
+    RowSpec rs;
+    rs.n = n;
+    rs.Ts = Ts_;
+    rs.Av_target = Av_target_;
+    rs.A_bar = A_bar_;
+    rs.V = V_;
+    rs.Vinv = Vinv_;
+    rs.a_bar = a_bar_;
+    rs.table_cols = table_cols_;
+    rs.table_joints = table_joints_;
+    rowk_ = std::make_unique<RowKernel>(dyn_.get(), std::move(rs));
+  }
 
   CondenseSpec cs;
   cs.n = n;

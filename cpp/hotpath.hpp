@@ -17,6 +17,7 @@
 #include "estimator.hpp"
 #include "kernels.hpp"
 #include "qp.hpp"
+#include "row.hpp"
 
 namespace nb = nanobind;
 
@@ -96,6 +97,7 @@ class Hotpath {
   std::unique_ptr<Dynamics> dyn_;
   std::unique_ptr<Estimator> est_;
   std::unique_ptr<Zoh> zoh_;
+  std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
   long k_prev_ = -1;

@@ -124,6 +124,54 @@ PlantSpec plant_spec(CArr viscous, CArr coulomb, double eps, CArr amp,
 
 using MArr = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
 
+// RowKernel over a Python ModelTable's arrays: ModelTable._compute's row math from C++
+class TableRows {
+ public:
+  TableRows(nb::handle model, int n, double Ts, CArr Av_target, CArr A_bar, CArr V2, CArr V2_inv,
+            CArr a_bar, std::vector<int> cols, std::vector<int> joints)
+      : model_(nb::borrow(model)), dyn_(model.ptr()) {
+    RowSpec rs;
+    rs.n = n;
+    rs.Ts = Ts;
+    rs.Av_target = as_mat(Av_target, n, 2 * n);
+    rs.A_bar = as_mat(A_bar, 2 * n, 2 * n);
+    RowMat v = as_mat(V2, 2, 2), vi = as_mat(V2_inv, 2, 2);
+    rs.V = Kron2{v(0, 0), v(0, 1), v(1, 0), v(1, 1)};
+    rs.Vinv = Kron2{vi(0, 0), vi(0, 1), vi(1, 0), vi(1, 1)};
+    rs.a_bar = as_vec(a_bar, n, "a_bar");
+    rs.table_cols = std::move(cols);
+    rs.table_joints = std::move(joints);
+    k_ = std::make_unique<RowKernel>(&dyn_, std::move(rs));
+    n_ = n;
+  }
+  // row r (buffer index) of `table`, in place
+  void compute(nb::handle table, long r) {
+    const long n = n_, nx = 2 * n, pc = k_->pc();
+    auto get = [&](const char* name, long per_row) {
+      MArr a = nb::cast<MArr>(table.attr(name));
+      if (r < 0 || static_cast<long>(a.size()) < (r + 1) * per_row)
+        throw std::out_of_range(std::string("ModelTable.") + name + ": row outside the buffer");
+      return a.data() + r * per_row;
+    };
+    const double* xr = get("xr", nx);
+    const double* acc = get("acc", n);
+    if (static_cast<long>(nb::cast<MArr>(table.attr("xr")).size()) < (r + 2) * nx)
+      throw std::out_of_range("ModelTable.xr: the next reference sample is outside the buffer");
+    RowOut o{get("u", n),        get("tau_rest", n), pc ? get("Y", n * pc) : nullptr,
+             get("A", nx * nx),  get("B", nx * n),   get("D", nx),
+             get("K", n * nx),   get("v_term", n),   get("D_res", nx),
+             get("delta_A", nx * nx), get("delta_B", nx), get("a_eff", n),
+             get("Minv", n * n)};
+    k_->compute(xr, acc, o);
+  }
+
+ private:
+  nb::object model_;
+  Dynamics dyn_;
+  std::unique_ptr<RowKernel> k_;
+  long n_ = 0;
+};
+
 void plant_rigid(PlantRK4& p, double t, MArr q, MArr v, CArr tau, double length, int steps) {
   const size_t n = static_cast<size_t>(p.nv());
   if (q.size() != n || v.size() != n || tau.size() != n)
@@ -181,6 +229,13 @@ NB_MODULE(_hotpath, m) {
   m.def("zoh", &zoh, nb::arg("Aq"), nb::arg("Av"), nb::arg("Minv"), nb::arg("c"), nb::arg("Ts"));
   m.def("condense", &condense, nb::arg("A"), nb::arg("B"), nb::arg("D"), nb::arg("e0"),
         nb::arg("Qstack"), nb::arg("R"), nb::arg("V2_inv").none(), nb::arg("brake_c").none());
+  nb::class_<TableRows>(m, "TableRows")
+      .def(nb::init<nb::handle, int, double, CArr, CArr, CArr, CArr, CArr, std::vector<int>,
+                    std::vector<int>>(),
+           nb::arg("model"), nb::arg("n"), nb::arg("Ts"), nb::arg("Av_target"), nb::arg("A_bar"),
+           nb::arg("V2"), nb::arg("V2_inv"), nb::arg("a_bar"), nb::arg("cols"),
+           nb::arg("joints"))
+      .def("compute", &TableRows::compute, nb::arg("table"), nb::arg("r"));
   nb::class_<PlantRK4>(m, "PlantRK4")
       .def("__init__",
            [](PlantRK4* self, nb::handle model, CArr viscous, CArr coulomb, double eps, CArr amp,

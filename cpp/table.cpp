@@ -90,113 +90,18 @@ void Hotpath::compute_row_py(long m) {
 }
 
 void Hotpath::compute_row(long m) {
-  // ModelTable._compute(m)
+  // ModelTable._compute(m): the row (RowKernel), the tube's input terms, the checks
   const int n = n_, nx = nx_;
   const long r = m - base_;
-  const double* xr = tab_.xr.data() + r * nx;
-  // everything at the middle of the sample along the reference (x_mid, a_mid)
-  double* xm = xmid_w_.data();
-  double* am = amid_w_.data();
-  const double* acc = tab_.acc.data() + r * n;
-  for (int i = 0; i < nx; ++i) xm[i] = 0.5 * (xr[i] + xr[nx + i]);
-  for (int i = 0; i < n; ++i) am[i] = 0.5 * (acc[i] + acc[n + i]);
-  const double* q = xm;
-  const double* v = xm + n;
-  const double* a = am;
-  double* u = tab_.u.data() + r * n;
-  dyn_->rnea(q, v, a, u);
-  double* tau_rest = tab_.tau_rest.data() + r * n;
-  for (int i = 0; i < n; ++i) tau_rest[i] = u[i];
-  if (pc_) {  // Y of the adapted bodies; tau_rest = u - Y pi(model)
-    dyn_->regressor(q, v, a, Yfull_.data());
-    double* Y = tab_.Y.data() + r * n * pc_;
-    const long ldy = Yfull_.cols();
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < pc_; ++j) Y[i * pc_ + j] = Yfull_.data()[i * ldy + table_cols_[j]];
-    for (size_t b = 0; b < table_joints_.size(); ++b)
-      dyn_->get_parameters(table_joints_[b], params_w_.data() + 10 * b);
-    for (int i = 0; i < n; ++i) {
-      double acc = 0.0;
-      for (int j = 0; j < pc_; ++j) acc += Y[i * pc_ + j] * params_w_[j];
-      tau_rest[i] = u[i] - acc;
-    }
-  }
-  double *Aq = Aq_.data(), *Av = Av_.data(), *Mi = Minv_w_.data();
-  dyn_->aba_derivatives(q, v, u, Aq, Av, Mi);
-  // c = [v; a] - A_l x_mid - B_l u (its position part is exactly zero)
-  double* c = c_w_.data();
-  for (int i = 0; i < n; ++i) {
-    double ax = 0.0, bu = 0.0;
-    for (int j = 0; j < n; ++j) ax += Aq[i * n + j] * q[j];
-    for (int j = 0; j < n; ++j) ax += Av[i * n + j] * v[j];
-    for (int j = 0; j < n; ++j) bu += Mi[i * n + j] * u[j];
-    c[i] = v[i] - v[i];
-    c[n + i] = (a[i] - ax) - bu;
-  }
-  double* A = tab_.A.data() + r * nx * nx;
-  double* B = tab_.B.data() + r * nx * n;
-  double* dv = w_nx_.data();
-  (*zoh_)(Aq_, Av_, Minv_w_, c_w_, A, B, dv);
-  std::copy(Mi, Mi + n * n, tab_.Minv.data() + r * n * n);
-  // D = A x_r + B u + d - x_r(next)
-  double* D = tab_.D.data() + r * nx;
-  for (int i = 0; i < nx; ++i) {
-    double s1 = 0.0, s2 = 0.0;
-    for (int j = 0; j < nx; ++j) s1 += A[i * nx + j] * xr[j];
-    for (int j = 0; j < n; ++j) s2 += B[i * n + j] * u[j];
-    D[i] = ((s1 + s2) + dv[i]) - xr[nx + i];
-  }
-  // K = solve(B_v, Av_target - A_v), v_term = -solve(B_v, D_v), D' = D + B v_term
-  double* lu = lu_w_.data();
-  std::copy(B + n * n, B + nx * n, lu);
-  lu_factor(n, lu, piv_w_.data());
-  double* K = tab_.K.data() + r * n * nx;
-  for (int i = 0; i < n; ++i)
-    for (int j = 0; j < nx; ++j) K[i * nx + j] = Av_target_(i, j) - A[(n + i) * nx + j];
-  lu_solve(n, lu, piv_w_.data(), K, nx, nx);
-  double* vt = tab_.v_term.data() + r * n;
-  for (int i = 0; i < n; ++i) vt[i] = D[n + i];
-  lu_solve(n, lu, piv_w_.data(), vt, 1, 1);
-  for (int i = 0; i < n; ++i) vt[i] = -vt[i];
-  double* Dres = tab_.D_res.data() + r * nx;
-  for (int i = 0; i < nx; ++i) {
-    double s1 = 0.0;
-    for (int j = 0; j < n; ++j) s1 += B[i * n + j] * vt[j];
-    Dres[i] = D[i] + s1;
-  }
-  // certificate: |V^-1 (A + B K - A_bar) V|
-  double* M = w_nxnx_.data();
-  for (int i = 0; i < nx * nx; ++i) M[i] = A[i] - A_bar_.data()[i];
-  gemm_nn(nx, n, nx, B, n, K, nx, M, nx, true);
-  Vinv_.left(n, w_nxnx_, w_nxnx2_);
-  V_.right(n, w_nxnx2_, w_nxnx_);
-  double* dA = tab_.delta_A.data() + r * nx * nx;
-  for (int i = 0; i < nx * nx; ++i) dA[i] = std::abs(M[i]);
-  // Bt = B M (M = inverse of Minv); a_eff = |Bt_v / Ts| a_bar; delta_B = |V^-1 [Bt_q - Ts/2 Bt_v; 0]| a_bar
-  double* Mm = w_nn_.data();
-  std::copy(Mi, Mi + n * n, lu);
-  lu_factor(n, lu, piv_w_.data());
-  for (int i = 0; i < n; ++i)
-    for (int j = 0; j < n; ++j) Mm[i * n + j] = i == j ? 1.0 : 0.0;
-  lu_solve(n, lu, piv_w_.data(), Mm, n, n);
-  double* Bt = w_nxn_.data();
-  gemm_nn(nx, n, n, B, n, Mm, n, Bt, n);
-  double* ae = tab_.a_eff.data() + r * n;
-  double* dB = tab_.delta_B.data() + r * nx;
-  const double hts = 0.5 * Ts_;
-  for (int i = 0; i < n; ++i) {
-    double sa = 0.0, s0 = 0.0, s1 = 0.0;
-    for (int j = 0; j < n; ++j) {
-      sa += std::abs(Bt[(n + i) * n + j] / Ts_) * a_bar_[j];
-      const double res = Bt[i * n + j] - hts * Bt[(n + i) * n + j];
-      s0 += std::abs(Vinv_.a00 * res) * a_bar_[j];
-      s1 += std::abs(Vinv_.a10 * res) * a_bar_[j];
-    }
-    ae[i] = sa;
-    dB[i] = s0;
-    dB[n + i] = s1;
-  }
-  if (tube_) input_terms(CMapM(K, n, nx), tab_.u_tight.data() + r * (Np_ + 2) * n);
+  RowOut o{tab_.u.data() + r * n,           tab_.tau_rest.data() + r * n,
+           tab_.Y.data() + r * n * pc_,     tab_.A.data() + r * nx * nx,
+           tab_.B.data() + r * nx * n,      tab_.D.data() + r * nx,
+           tab_.K.data() + r * n * nx,      tab_.v_term.data() + r * n,
+           tab_.D_res.data() + r * nx,      tab_.delta_A.data() + r * nx * nx,
+           tab_.delta_B.data() + r * nx,    tab_.a_eff.data() + r * n,
+           tab_.Minv.data() + r * n * n};
+  rowk_->compute(tab_.xr.data() + r * nx, tab_.acc.data() + r * n, o);
+  if (tube_) input_terms(CMapM(o.K, n, nx), tab_.u_tight.data() + r * (Np_ + 2) * n);
   check_row(r);
 }
 

@@ -102,7 +102,12 @@ def _assert_same_run(robot, scenario, duration, reference=None, **settings):
     scale = np.maximum(1.0, np.abs(tp).max(axis=1))
     worst = float(np.max(np.abs(tp - tc).max(axis=1) / scale))
     assert worst <= RTOL, f"torques differ by {worst:.2e} of their scale"
-    assert ip == ic
+    # statuses and flags exactly; iterations exactly, except on a step that fell back (a
+    # solve stopped by max_iter: its count depends on round-off, and the certification's
+    # rows come from C++ on one backend and from Python on the other)
+    assert [(s, f, t, w) for s, _, f, t, w in ip] == [(s, f, t, w) for s, _, f, t, w in ic]
+    for a, b in zip(ip, ic, strict=True):
+        assert a[1] == b[1] or (a[2] and abs(a[1] - b[1]) <= 2), (a, b)
     for name in ("fallbacks", "relaxations", "soft_solves", "w_exits",
                  "certificate_violations"):
         assert getattr(cp, name) == getattr(cc, name), name
@@ -248,6 +253,9 @@ def test_model_table_rows_match_the_python_rows(ext, arms, name):
                            rng.uniform(0.5, 2.0, (n, 2)), offset=robot.q_home)
     ctrl = aprmpc.APRMPC(robot, ref, TS, backend="cpp")
     tab, hp = ctrl.table, ctrl._hotpath
+    # the certification at reset filled the table by the C++ row kernel too
+    assert tab.kernel is not None
+    assert aprmpc.APRMPC(robot, ref, TS, backend="python").table.kernel is None
     keys = ("u", "tau_rest", "Y", "A", "B", "D", "K", "v_term", "D_res", "delta_A",
             "delta_B", "a_eff", "Minv", "u_tight")
     tab.ensure(0)
@@ -258,7 +266,9 @@ def test_model_table_rows_match_the_python_rows(ext, arms, name):
         hp.compute_row(int(m))
         got = {k: getattr(tab, k)[r].copy() for k in keys}
         ok_cpp, v1 = bool(tab.term_ok[r]), ctrl.certificate_violations
+        kernel, tab.kernel = tab.kernel, None  # the Python row, not the C++ TableRows
         tab._compute(int(m))
+        tab.kernel = kernel
         # D and D' are small differences of states: their rounding is that of |x_r|; the
         # terminal law's v_term is a small difference of torques: its rounding is that of |u|
         xr_scale = np.abs(tab.xr[r : r + 2]).max()
@@ -271,6 +281,41 @@ def test_model_table_rows_match_the_python_rows(ext, arms, name):
             np.testing.assert_allclose(got[k], ref_k, rtol=0, atol=1e-12 * scale, err_msg=k)
         assert ok_cpp == bool(tab.term_ok[r])
         assert v1 - v0 == ctrl.certificate_violations - v1
+
+
+@pytest.mark.parametrize(("name", "adapt"), [("three_link", "payload"), ("ur5", "last"),
+                                            ("panda", "payload"), ("xarm7", "all")])
+def test_table_row_kernel_matches_the_python_rows(ext, arms, name, adapt):
+    """ModelTable._compute through the C++ row kernel (what certifies a controller whose
+    backend is not "python") equals the Python row, regressor columns included."""
+    robot = _arm(arms, name)
+    ref = aprmpc.default_reference(robot)
+    ctrl = aprmpc.APRMPC(robot, ref, TS, backend="python", adapt=adapt)
+    tab = ctrl.table
+    assert tab.kernel is None
+    kernel = hotpath.row_kernel("auto", ctrl.model, ctrl.gain, TS, ctrl.a_bar, tab.cols)
+    assert kernel is not None
+    keys = ("u", "tau_rest", "Y", "A", "B", "D", "K", "v_term", "D_res", "delta_A",
+            "delta_B", "a_eff", "Minv", "u_tight")
+    tab.ensure(0)
+    for m in range(0, 40, 7):
+        tab.ensure(m)
+        r = m - tab.base
+        tab._compute(m)
+        want = {k: getattr(tab, k)[r].copy() for k in keys}
+        tab.kernel = kernel
+        tab._compute(m)
+        tab.kernel = None
+        # the floors of test_model_table_rows_match_the_python_rows (small differences), and
+        # tau_rest = u - Y pi is one when every body adapts
+        xr_scale = np.abs(tab.xr[r : r + 2]).max()
+        floor = {"D": xr_scale, "D_res": xr_scale, "v_term": np.abs(tab.u[r]).max(),
+                 "tau_rest": np.abs(tab.u[r]).max(),
+                 "delta_A": np.abs(tab.A[r]).max(), "delta_B": np.abs(tab.B[r]).max()}
+        for k in keys:
+            scale = max(np.abs(want[k]).max(), floor.get(k, 1e-300))
+            np.testing.assert_allclose(getattr(tab, k)[r], want[k], rtol=0, atol=1e-12 * scale,
+                                       err_msg=k)
 
 
 @pytest.mark.parametrize(("name", "settings"), [

@@ -127,6 +127,26 @@ def unsupported(ctrl) -> str | None:
     return None
 
 
+def row_kernel(backend: str, model, gain, Ts: float, a_bar: np.ndarray, cols) -> object | None:
+    """The C++ row math for a :class:`~aprmpc.control.model_table.ModelTable` of a controller
+    whose ``backend`` is ``"auto"`` or ``"cpp"`` (``_hotpath.TableRows``: the hot path's own
+    row code), or None (Python rows) for ``"python"``, without the extension, with
+    ``APRMPC_HOTPATH_DISABLE`` or a model the compiled step does not support."""
+    if backend == "python" or os.environ.get(ENV_DISABLE, "") not in ("", "0"):
+        return None
+    ext, _ = extension()
+    n = model.nv
+    if ext is None or model.nq != n or n > 64:
+        return None
+    V2 = gain.V[::n, ::n]
+    if not np.array_equal(np.kron(V2, np.eye(n)), gain.V):
+        return None
+    cols = [] if cols is None else [int(c) for c in cols]
+    joints = sorted({c // 10 + 1 for c in cols})
+    return ext.TableRows(model, n, float(Ts), _f(gain.Av_target), _f(gain.A_bar), _f(V2),
+                         _f(gain.V_inv[::n, ::n]), _f(a_bar), cols, joints)
+
+
 def attach(ctrl) -> None:
     """Choose the backend of ``ctrl`` (a :class:`RobustAdaptiveMPC` just reset) and, for C++,
     bind a fresh ``_hotpath.Hotpath`` to its buffers; sets ``ctrl.backend`` to ``"cpp"`` or

@@ -71,6 +71,9 @@ class ModelTable:
         self.tube: TubeTerms | None = None
         #: called with the row index after every row is computed (the controller's checks)
         self.on_row = None
+        #: the row math in C++ (``aprmpc._hotpath.TableRows``, see
+        #: :func:`aprmpc.control.hotpath.row_kernel`), or None: :meth:`_compute` in Python
+        self.kernel = None
         self.cols = regressor_cols
         n = model.nv
         self.n, self.nx = n, 2 * n
@@ -185,6 +188,14 @@ class ModelTable:
 
     def _compute(self, m: int) -> None:
         r = m - self.base
+        if self.kernel is not None:  # the same row from C++ (tests/test_hotpath.py)
+            self.kernel.compute(self, r)
+            if self.tube is not None:
+                self.u_tight[r] = self.tube.input_terms(self.K[r], self.Np)
+            self.computed += 1
+            if self.on_row is not None:
+                self.on_row(r)
+            return
         n = self.n
         x_r = self.xr[r]
         # everything at the middle of the sample along the reference: the held torque is

@@ -44,6 +44,7 @@ from .._validation import broadcast_vector
 from ..exceptions import InfeasibleSettings
 from ..model.inertial import set_body_parameters
 from ..model.reference import ProjectedReference
+from . import hotpath
 from .ancillary import InertiaShapedGain, default_bandwidth
 from .condensed_qp import INF, CondensedQP, QPSettings
 from .controller import Controller
@@ -425,6 +426,8 @@ class RobustAdaptiveMPC(Controller):
                                                        np.full(n, s.projection_blend))
             self.table = ModelTable(self.model, self.ref_internal, self.Ts, Np, g,
                                     self.a_bar, cols)
+            self.table.kernel = hotpath.row_kernel(s.backend, self.model, g, self.Ts,
+                                                   self.a_bar, cols)
             self.table.reset(t0)
             self._certify(M_check, stride)
             if not s.reference_projection or np.all(self.hx[-1, :n] <= self._proj_margin):
