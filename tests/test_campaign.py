@@ -213,6 +213,28 @@ def test_sampling_is_reproducible_and_independent_per_dimension(small, three_lin
         k: v for k, v in a.items() if k != "noise_q"}
 
 
+@pytest.mark.parametrize("arm", ["three_link", "ur10", "xarm7"])
+def test_torque_shares_mean_the_same_acceleration_on_every_arm(arm):
+    """The default campaign's torques are sized by each joint's inertia (sampler docstring):
+    its largest disturbance and random torque accelerate no joint of any arm by more than
+    their shares of A_s = 100 rad/s² (shares of the torque limit alone gave the xArm7's wrist
+    thousands of rad/s²), and no torque exceeds the joint's limit."""
+    camp = C.load_campaign(DEFAULT)
+    robot = aprmpc.load_robot(arm)
+    J = sampler.effective_inertia(robot)
+    ts = sampler.torque_scale(robot)
+    assert np.all(ts <= robot.tau_max) and np.all(ts > 0)
+    share_max = (camp.scenario["disturbance_share"].high
+                 + camp.scenario["torque_noise_share"].high)
+    worst = 0.0
+    for i in range(40):
+        p = sampler.sample_params(camp, arm, robot, i)
+        w = np.abs(np.asarray(p["disturbance_amplitude"])).sum(axis=1) + np.asarray(
+            p["torque_noise"])
+        worst = max(worst, float(np.max(w / J)))
+    assert worst <= share_max * sampler.TORQUE_ACCELERATION * (1 + 1e-9)
+
+
 def test_distributions_respect_their_bounds_and_p():
     """uniform stays in [low, high], p = 0 gives the off value, choice only its values."""
     rng = np.random.default_rng(0)

@@ -4,8 +4,13 @@ Seeds: the scenario of run ``index`` on arm ``arm`` has the seed
 ``sha256(f"{campaign seed}/{arm}/{index}")`` (63 bits); each dimension draws from its own
 generator ``default_rng([scenario seed, crc32(dimension)])``, so adding a dimension or an arm
 changes no other draw, and every controller of the campaign meets the same scenario.
-Shares are relative to each joint's torque limit ``tau_max`` so a scenario means the same on
-a 500 N·m arm and a 12 N·m wrist.
+Torque shares (friction, disturbance, random torque, spikes) are of each joint's **torque
+scale** ``τ_s,i = min(τ_max,i, J_i · A_s)`` with ``J_i`` the joint's effective inertia at
+home and ``A_s`` = :data:`TORQUE_ACCELERATION` (100 rad/s²): so a share means the same
+acceleration on a heavy shoulder and a light wrist, up to the joint's torque limit. (Shares
+of ``τ_max`` alone, the first design, gave the xArm7's and the UR10's wrists — ``τ_max/J`` up
+to 1e5 rad/s² — disturbances of thousands of rad/s², and half of the xArm7's runs were lost
+by every controller, computed torque included.)
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ from . import spec as S
 
 #: sinusoids per joint in the multi-sine torque disturbance
 COMPONENTS = 3
+#: acceleration [rad/s²] that sizes the torque shares (module docstring)
+TORQUE_ACCELERATION = 100.0
 
 
 def scenario_seed(campaign_seed: int, arm: str, index: int) -> int:
@@ -41,12 +48,17 @@ def effective_inertia(robot: RobotModel) -> np.ndarray:
     return 1.0 / np.diag(np.linalg.inv(robot.mass_matrix(robot.q_home)))
 
 
+def torque_scale(robot: RobotModel) -> np.ndarray:
+    """``τ_s = min(τ_max, J · A_s)`` [N·m] per joint (module docstring)."""
+    return np.minimum(robot.tau_max, effective_inertia(robot) * TORQUE_ACCELERATION)
+
+
 def sample_params(spec: S.CampaignSpec, arm: str, robot: RobotModel, index: int) -> dict:
     """Every sampled parameter of scenario ``index`` on ``arm`` (JSON-friendly; physical
     units, already scaled to the arm)."""
     seed = scenario_seed(spec.seed, arm, index)
     n = robot.nv
-    tm = robot.tau_max
+    tm = torque_scale(robot)
 
     def draw(name, size=None):
         off = S.DIMENSIONS[name][0]
@@ -117,7 +129,8 @@ def _sample_faults(spec: S.CampaignSpec, seed: int, robot: RobotModel) -> list[d
         elif kind == "torque_spike":
             sign = float(rng.choice([-1.0, 1.0]))
             f.update(joint=joint,
-                     torque=sign * float(table["torque_share"].sample(rng)) * robot.tau_max[joint])
+                     torque=sign * float(table["torque_share"].sample(rng))
+                     * torque_scale(robot)[joint])
         out.append(fault_to_dict(fault_from_dict(f)))  # validated, canonical
     return out
 
