@@ -393,3 +393,22 @@ def test_scoreboard_of_a_partial_campaign_says_so(small, tmp_path):
     C.run_campaign(small, tmp_path, runs_per_arm=1, workers=0, progress=False,
                    print_fn=lambda *a: None)
     assert "A partial campaign**: 1 of the 3 scenarios" in render(tmp_path)
+
+
+def test_part_table_counts_lost_runs_per_plant_part():
+    """A run is lost when it did not complete or its tail RMSE exceeds LOST_RMSE; each part
+    counts the runs that have it, the last column the runs with no part and no fault."""
+    from aprmpc.campaign.scoreboard import LOST_RMSE, part_table
+
+    rows = [
+        {"controller": "a", "status": "complete", "rmse_tail": 1e-4, "structural": ""},
+        {"controller": "a", "status": "complete", "rmse_tail": 10 * LOST_RMSE,
+         "structural": ""},
+        {"controller": "a", "status": "timeout", "rmse_tail": None, "structural": "delay,lag"},
+        {"controller": "a", "status": "complete", "rmse_tail": 1e-3, "structural": "lag"},
+        {"controller": "a", "status": "complete", "rmse_tail": float("nan"),
+         "structural": "elastic"},
+    ]
+    line = next(r for r in part_table(rows, ["a"]).splitlines() if r.startswith("| a |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells == ["a", "1 / 1", "1 / 2", "1 / 1", "0 / 0", "1 / 2"]

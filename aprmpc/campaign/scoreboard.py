@@ -142,6 +142,31 @@ def fault_table(rows: list[dict], controllers: list[str]) -> str:
     return "\n".join(lines)
 
 
+#: tail RMSE [rad] above which a completed run counts as lost in :func:`part_table`
+LOST_RMSE = 0.1
+
+
+def part_table(rows: list[dict], controllers: list[str]) -> str:
+    """Markdown: per controller, the runs lost (not complete, or a tail RMSE above
+    ``LOST_RMSE``) with each plant part no box ``W`` describes (measurement delay, actuator
+    lag, joint elasticity, measurement noise) and without any structural part or fault."""
+    parts = ("delay", "lag", "elastic", "noise")
+    lines = ["| controller | " + " | ".join(f"lost with {k}" for k in parts)
+             + " | lost with none of them, no fault |", "|" + "---|" * (len(parts) + 2)]
+
+    def lost(rs):
+        n = sum(1 for r in rs if r["status"] != "complete" or not _tail(r) <= LOST_RMSE)
+        return f"{n} / {len(rs)}"
+
+    for c in controllers:
+        rs = [r for r in rows if r["controller"] == c]
+        cells = [lost([r for r in rs if k in (r.get("structural") or "").split(",")])
+                 for k in parts]
+        plain = [r for r in rs if not r.get("structural")]
+        lines.append(f"| {c} | " + " | ".join(cells) + f" | {lost(plain)} |")
+    return "\n".join(lines)
+
+
 def failure_table(rows: list[dict], limit: int = 12) -> str:
     """Markdown: the distinct failure messages (first line, 110 characters) and counts."""
     groups: dict[tuple, int] = defaultdict(int)
@@ -338,6 +363,10 @@ def render(out: str | Path, figure_dir: str | Path | None = None,
         *([f"![{p.stem.replace('_', ' ')}]({figure_prefix}{p.name})" for p in figs]),
         "## Runs inside APRMPC's W", in_w_table(rows, controllers, arms),
         "## Faults", fault_table(rows, controllers),
+        "## Plant parts outside every W",
+        f"Runs lost (not complete, or a tail RMSE above {LOST_RMSE:g} rad) among those whose "
+        "plant has each part (a run may have several), and among those with none of them and "
+        "no fault.", part_table(rows, controllers),
         "## Failures", failure_table(rows),
         "## Worst runs",
         "Each command reruns the run alone from its stored spec and writes a record for "
