@@ -4,6 +4,8 @@ delivered torques on every arm and plant feature, and the documented choice of b
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,10 @@ from aprmpc.sim.disturbances import MultiSineDisturbance
 from aprmpc.sim.plant import Plant, PlantConfig
 from aprmpc.sim.scenarios import SinusoidalDisturbance
 
-pytestmark = pytest.mark.skipif(not hotpath.available(), reason="aprmpc._hotpath not built")
+# as in tests/test_hotpath.py: a missing extension fails unless APRMPC_ALLOW_NO_HOTPATH=1
+pytestmark = pytest.mark.skipif(
+    not hotpath.available() and os.environ.get("APRMPC_ALLOW_NO_HOTPATH", "") == "1",
+    reason="APRMPC_ALLOW_NO_HOTPATH=1 and aprmpc._hotpath is not built")
 
 TS = 0.01
 
