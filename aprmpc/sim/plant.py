@@ -318,6 +318,8 @@ class Plant:
             return None
         ext, why = hotpath.extension()
         dist = _multisine(self.config.disturbance, self.nv)
+        if ext is not None and self._model_with.nq != self._model_with.nv:
+            ext, why = None, "the compiled integrator needs nq == nv"
         if ext is None or dist is None:
             if backend == "cpp":
                 raise RuntimeError(why or "backend='cpp' needs a disturbance that is None, a "
