@@ -77,6 +77,20 @@ def _load() -> tuple[ModuleType | None, str | None]:
     return _hotpath, None
 
 
+def disabled() -> bool:
+    """``APRMPC_HOTPATH_DISABLE`` is set (to anything but ``""`` or ``"0"``)."""
+    return os.environ.get(ENV_DISABLE, "") not in ("", "0")
+
+
+def extension_for(backend: str) -> tuple[ModuleType | None, str | None]:
+    """The extension a component with ``backend`` (``"auto"``, ``"cpp"``, ``"python"``)
+    should use: ``(None, None)`` for ``"python"`` and for ``"auto"`` with
+    :data:`ENV_DISABLE` set, else :func:`extension`."""
+    if backend == "python" or (backend == "auto" and disabled()):
+        return None, None
+    return extension()
+
+
 def available() -> bool:
     """Whether the compiled hot path can be used in this environment."""
     return extension()[0] is not None
@@ -132,9 +146,7 @@ def row_kernel(backend: str, model, gain, Ts: float, a_bar: np.ndarray, cols) ->
     whose ``backend`` is ``"auto"`` or ``"cpp"`` (``_hotpath.TableRows``: the hot path's own
     row code), or None (Python rows) for ``"python"``, without the extension, with
     ``APRMPC_HOTPATH_DISABLE`` or a model the compiled step does not support."""
-    if backend == "python" or os.environ.get(ENV_DISABLE, "") not in ("", "0"):
-        return None
-    ext, _ = extension()
+    ext, _ = extension_for("auto" if backend == "cpp" else backend)
     n = model.nv
     if ext is None or model.nq != n or n > 64:
         return None
@@ -164,7 +176,7 @@ def attach(ctrl) -> None:
     ext, reason = extension()
     if ext is not None:
         reason = unsupported(ctrl)
-    if reason is None and want == "auto" and os.environ.get(ENV_DISABLE, "") not in ("", "0"):
+    if reason is None and want == "auto" and disabled():
         return  # asked for: no warning
     if reason is not None:
         if want == "cpp":

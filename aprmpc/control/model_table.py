@@ -190,12 +190,17 @@ class ModelTable:
         r = m - self.base
         if self.kernel is not None:  # the same row from C++ (tests/test_hotpath.py)
             self.kernel.compute(self, r)
-            if self.tube is not None:
-                self.u_tight[r] = self.tube.input_terms(self.K[r], self.Np)
-            self.computed += 1
-            if self.on_row is not None:
-                self.on_row(r)
-            return
+        else:
+            self._compute_python(r)
+        if self.tube is not None:
+            self.u_tight[r] = self.tube.input_terms(self.K[r], self.Np)
+        self.computed += 1
+        if self.on_row is not None:
+            self.on_row(r)
+
+    def _compute_python(self, r: int) -> None:
+        """The row's model quantities (everything :meth:`_compute` writes but the tube's
+        input terms), in Python: the reference of the C++ row kernel."""
         n = self.n
         x_r = self.xr[r]
         # everything at the middle of the sample along the reference: the held torque is
@@ -244,11 +249,6 @@ class ModelTable:
         resid = np.zeros((2 * n, n))
         resid[:n] = Bt[:n] - 0.5 * self.Ts * Bt[n:]
         self.delta_B[r] = np.abs(g.V_inv @ resid) @ self.a_bar
-        if self.tube is not None:
-            self.u_tight[r] = self.tube.input_terms(K, self.Np)
-        self.computed += 1
-        if self.on_row is not None:
-            self.on_row(r)
 
     # ------------------------------------------------------------------ views
     def rows(self, k: int, length: int) -> slice:

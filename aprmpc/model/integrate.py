@@ -31,14 +31,9 @@ def rk4_sampler(model: pin.Model, compiled: bool = True):
     they are at each call), by the compiled plant integrator
     (``aprmpc._hotpath.PlantRK4``, the same arithmetic) when it is built and ``compiled``,
     else in Python. ``model`` must outlive the returned function (it holds a reference)."""
-    ext = None
-    if compiled:
-        import os
+    from ..control import hotpath
 
-        from ..control import hotpath
-
-        if not os.environ.get(hotpath.ENV_DISABLE):
-            ext = hotpath.extension()[0]
+    ext = hotpath.extension_for("auto" if compiled else "python")[0]
     n = model.nv
     if ext is None or model.nq != n:
         data = model.createData()

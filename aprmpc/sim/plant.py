@@ -308,13 +308,11 @@ class Plant:
     def _make_compiled(self, backend: str) -> dict | None:
         """One ``PlantRK4`` per model of the plant (with and without the payload), or None
         for the Python integration (see ``backend``)."""
-        import os
-
         from ..control import hotpath
 
         if backend not in hotpath.BACKENDS:
             raise ValueError(f"backend must be one of {hotpath.BACKENDS}, got {backend!r}")
-        if backend == "python" or (backend == "auto" and os.environ.get(hotpath.ENV_DISABLE)):
+        if backend == "python" or (backend == "auto" and hotpath.disabled()):
             return None
         ext, why = hotpath.extension()
         dist = _multisine(self.config.disturbance, self.nv)
