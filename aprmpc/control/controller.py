@@ -42,6 +42,7 @@ import numpy as np
 from ..exceptions import DimensionError, NonFiniteError, TimeOrderError
 from ..model.reference import Reference, ReferenceFn, as_reference
 from ..model.robot import RobotModel
+from .timing import TimingCompensator
 
 
 @dataclass
@@ -127,6 +128,12 @@ class Controller(ABC):
         Joint reference [rad, rad/s, rad/s²].
     Ts : float
         Sampling time [s].
+    measurement_delay : int
+        Known delay of the measurement [whole samples]; compensated by a predictor
+        (:mod:`~aprmpc.control.timing`). 0: none.
+    actuator_lag : float or array_like, shape (nv,)
+        Known first-order actuator time constant per joint [s]; compensated by inverting
+        it (:mod:`~aprmpc.control.timing`). 0: none.
 
     Notes
     -----
@@ -138,7 +145,8 @@ class Controller(ABC):
 
     name = "controller"
 
-    def __init__(self, robot: RobotModel, reference: Reference | ReferenceFn, Ts: float = 0.01):
+    def __init__(self, robot: RobotModel, reference: Reference | ReferenceFn, Ts: float = 0.01,
+                 *, measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0):
         if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
             raise ValueError(f"Ts must be a positive number of seconds, got {Ts!r}")
         self.robot = robot
@@ -153,6 +161,18 @@ class Controller(ABC):
         self._plausible_lo = np.concatenate([np.where(np.isfinite(q_lo), q_lo, -1e3), -v_hi])
         self._plausible_hi = np.concatenate([np.where(np.isfinite(q_hi), q_hi, 1e3), v_hi])
         self._forget_steps()
+        self.timing: TimingCompensator | None = None
+        self.set_timing(measurement_delay, actuator_lag)
+
+    def set_timing(self, measurement_delay: int = 0,
+                   actuator_lag: float | np.ndarray = 0.0) -> None:
+        """Compensate a known measurement delay [samples] and actuator lag [s] from now on
+        (:mod:`~aprmpc.control.timing`; both 0: none). The predictor integrates
+        ``self.model`` when the controller has its own (an adaptive MPC's estimate), else
+        ``robot.model``. Raises ``ValueError``/``TypeError`` naming the argument."""
+        comp = TimingCompensator(self.robot, self.Ts, measurement_delay, actuator_lag,
+                                 self.tau_max, getattr(self, "model", None))
+        self.timing = comp if comp.active else None
 
     def _forget_steps(self) -> None:
         self._step_last_t: float | None = None
@@ -163,6 +183,8 @@ class Controller(ABC):
         """Forget the past (integrators, estimates, warm starts) before a new run."""
         self.info = StepInfo()
         self._forget_steps()
+        if self.timing is not None:
+            self.timing.reset()
 
     def step(self, t: float, x: np.ndarray) -> np.ndarray:
         """Torque [N·m], shape (nv,), to hold over ``[t, t + Ts)`` given the measured
@@ -196,6 +218,8 @@ class Controller(ABC):
         info.repeated = False
         if np.all((x >= self._plausible_lo) & (x <= self._plausible_hi)):  # False for NaN too
             info.measurement_rejected = False
+            if self.timing is not None:
+                x = self.timing.current_state(x)
             tau = self._step(t, x)
             self._step_last_q = x[: self.nq].copy()
             info.output_rejected = not np.isfinite(tau).all()
@@ -205,6 +229,8 @@ class Controller(ABC):
             self._on_rejected_measurement(t)
             info.measurement_rejected, info.output_rejected = True, False
             tau = self._safe_torque(t)
+        if self.timing is not None:
+            tau, info.demand = self.timing.command(tau)
         self._step_last_t = t
         self._step_last_tau = tau.copy()
         info.compute_time = time.perf_counter() - start
@@ -247,7 +273,10 @@ class Controller(ABC):
 
     def settings(self) -> dict:
         """The controller's settings, for the run record."""
-        return {"name": self.name, "Ts": self.Ts}
+        out = {"name": self.name, "Ts": self.Ts}
+        if self.timing is not None:
+            out["timing"] = self.timing.settings()
+        return out
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:
         """Clip to ``±tau_max`` (two ufunc calls: cheaper than ``np.clip`` on small arrays);

@@ -187,8 +187,11 @@ def attach(ctrl) -> None:
         return
     hp = ext.Hotpath(spec(ctrl))
     ctrl._hotpath = hp
-    # instance attributes shadow the methods: one C++ call per step, no Python frame
-    ctrl.step = hp.step
+    # instance attributes shadow the methods: one C++ call per step, no Python frame (with
+    # timing compensation the Python step wraps the C++ core: the predictor and the lag
+    # inverse are outside the compiled step)
+    if ctrl.timing is None:
+        ctrl.step = hp.step
     ctrl._step = hp.core
     ctrl.backend = "cpp"
 

@@ -158,6 +158,12 @@ class MPCSettings:
         Recompute the model rows already in the horizon when the inertial estimate moved
         by more than this fraction of its bodies' mass (and length) scales since they were
         computed.
+    measurement_delay : int
+        Known measurement delay [whole samples], compensated by a predictor on the
+        controller's model (:mod:`~aprmpc.control.timing`).
+    actuator_lag : float or array_like, shape (nv,)
+        Known first-order actuator time constant per joint [s], compensated by inverting
+        it (:mod:`~aprmpc.control.timing`).
     backend : {"auto", "cpp", "python"}
         Where the control step runs: the compiled hot path (:mod:`~aprmpc.control.hotpath`,
         the same computation in one C++ call) or this module's Python step (the reference);
@@ -203,6 +209,8 @@ class MPCSettings:
     soft_constraints: bool = True
     braking: bool = True
     refresh_tol: float = 0.02
+    measurement_delay: int = 0
+    actuator_lag: float | np.ndarray = 0.0
     backend: str = "auto"
     qp: QPSettings | None = None
 
@@ -287,6 +295,7 @@ class RobustAdaptiveMPC(Controller):
         n, Np = self.nv, s.Np
         self.Np = Np
         self.model = robot.model.copy()  # the controller's own model (estimates go here)
+        self.set_timing(s.measurement_delay, s.actuator_lag)
         q_start = self.reference(0.0)[0]
         self.M_start = robot.mass_matrix(q_start)
         Mii = np.diag(self.M_start)
@@ -380,6 +389,16 @@ class RobustAdaptiveMPC(Controller):
         # [t_k + j Ts, t_k + (j+1) Ts]: its middle is (j + 1) Ts later
         self._bias_dt = self.Ts * (np.arange(Np) + 1.0)
         attach_backend(self)  # the compiled step (settings.backend), bound to this run
+
+    def set_timing(self, measurement_delay: int = 0,
+                   actuator_lag: float | np.ndarray = 0.0) -> None:
+        super().set_timing(measurement_delay, actuator_lag)
+        hp = getattr(self, "_hotpath", None)
+        if hp is not None:  # the C++ step validates and steps alone only without timing
+            if self.timing is None:
+                self.step = hp.step
+            else:
+                self.__dict__.pop("step", None)
 
     def _build(self, t0: float) -> None:
         """Certify the tube, the terminal set and the reference projection along the
