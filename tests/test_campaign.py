@@ -166,6 +166,32 @@ def test_declare_w_gives_aprmpc_the_runs_bound_and_puts_the_run_inside_w(three_l
 def test_declare_w_must_be_a_bool():
     with pytest.raises(ValueError, match="declare_w"):
         spec.parse_campaign({"campaign": {"declare_w": "yes"}})
+    with pytest.raises(ValueError, match="known_timing"):
+        spec.parse_campaign({"campaign": {"known_timing": 1}})
+
+
+def test_known_timing_tells_every_controller_its_runs_delay_and_lag(three_link):
+    """With known_timing each controller of a run is built with the run's measurement delay
+    and its lag times lag_model_factor (the record's settings say so), the runs have other
+    ids than the blind campaign's, and a blind run's controller has no compensator."""
+    base = {"campaign": {"arms": ["three_link"], "duration": 0.2, "runs_per_arm": 1,
+                         "controllers": ["ctc", "mpc"]},
+            "scenario": {"measurement_delay": 2, "actuator_lag": 0.02,
+                         "lag_model_factor": 1.1}}
+    blind = spec.parse_campaign(base)
+    told = spec.parse_campaign({**base, "campaign": {**base["campaign"], "known_timing": True}})
+    assert told.spec_hash() != blind.spec_hash()
+    plans = {name: C.plan_runs(s) for name, s in (("blind", blind), ("told", told))}
+    assert not set(plans["blind"]) & set(plans["told"])
+    for sp in plans["told"].values():
+        row, rec = worker.execute(sp)
+        assert row["status"] == "complete", row
+        timing = rec.meta["controller_settings"]["timing"]
+        assert timing["measurement_delay"] == 2
+        assert np.allclose(timing["actuator_lag"], 0.022)
+    for sp in plans["blind"].values():
+        row, rec = worker.execute(sp)
+        assert "timing" not in rec.meta["controller_settings"]
 
 
 @pytest.mark.parametrize("text, words", [
@@ -345,6 +371,34 @@ def test_a_run_over_its_wall_budget_is_a_timeout_row(small):
     s = next(iter(C.plan_runs(small).values()))
     row = worker.run_one({**s, "max_wall_s": 1e-9})
     assert row["status"] == "timeout" and "budget" in row["exception"]
+
+
+def test_a_run_whose_error_stays_above_lost_error_is_stopped_as_lost(three_link):
+    """lost_error / lost_after: plain MPC blind to a 2-sample delay loses the paper's arm
+    (its error passes 0.05 rad and stays there): stopped as "lost" after lost_after, with
+    the samples run kept; computed torque on the same plant completes under the same rule;
+    lost_error = 0 (the default) never stops a run; bad values name the key."""
+    base = {"campaign": {"arms": ["three_link"], "duration": 4.0, "runs_per_arm": 1,
+                         "controllers": ["mpc", "ctc"], "lost_error": 0.05,
+                         "lost_after": 0.5},
+            "scenario": {"measurement_delay": 2}}
+    s = spec.parse_campaign(base)
+    rows = {sp["controller"]: worker.run_one(sp) for sp in C.plan_runs(s).values()}
+    lost, ok = rows["mpc"], rows["ctc"]
+    assert lost["status"] == "lost" and "0.05 rad for 0.5 s" in lost["exception"]
+    assert 50 < lost["samples"] < 400 and lost["failed_at"] >= 0.5
+    assert ok["status"] == "complete" and ok["samples"] == 400
+    plain = spec.parse_campaign({**base, "campaign": {k: v for k, v in base["campaign"].items()
+                                                      if not k.startswith("lost")}})
+    assert plain.lost_error == 0
+    assert {sp["controller"]: sp for sp in C.plan_runs(plain).values()}["mpc"].get(
+        "lost_error") is None
+    # the rule is a budget: the runs keep the ids and the hash of a campaign without it
+    assert set(C.plan_runs(plain)) == set(C.plan_runs(s))
+    assert plain.spec_hash() == s.spec_hash()
+    for bad in (-1, "x", float("nan"), True):
+        with pytest.raises(ValueError, match="lost_error"):
+            spec.parse_campaign({"campaign": {"lost_error": bad}})
 
 
 def _boom(spec):

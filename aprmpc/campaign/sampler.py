@@ -92,6 +92,8 @@ def sample_params(spec: S.CampaignSpec, arm: str, robot: RobotModel, index: int)
         "reference_amplitude": float(draw("reference_amplitude")),
         "reference_frequency": float(draw("reference_frequency")),
     }
+    if "lag_model_factor" in spec.scenario:  # only then: the run ids of older campaigns stay
+        p["lag_model_factor"] = float(draw("lag_model_factor"))
     w_e = float(draw("elastic_frequency"))
     if w_e > 0:
         J = effective_inertia(robot)
@@ -175,6 +177,14 @@ def build_plant_config(robot: RobotModel, params: dict) -> PlantConfig:
         faults=tuple(f for f in build_faults(params) if f.kind != "reference_jump"),
         seed=params["seed"] % 2**32,
     )
+
+
+def told_timing(params: dict) -> dict:
+    """The controller options of a ``known_timing`` campaign's run: its measurement delay
+    and its actuator lag times ``lag_model_factor`` (1 when the campaign draws none)."""
+    return {"measurement_delay": int(params["measurement_delay"]),
+            "actuator_lag": float(params["actuator_lag"]) * float(params.get("lag_model_factor",
+                                                                             1.0))}
 
 
 def structural(params: dict) -> list[str]:

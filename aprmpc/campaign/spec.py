@@ -12,7 +12,10 @@ A campaign file is TOML::
     controllers = "all"      # every name of aprmpc.CONTROLLERS, or a list of names
     exclude_controllers = ["pid"]
     max_wall_s = 60.0        # wall-time budget of one run [s]; beyond it: status "timeout"
+    lost_error = 1.0         # [rad] a run whose tracking error stays above it ...
+    lost_after = 1.0         # ... for this long [s] is stopped: status "lost" (0: never)
     declare_w = false        # true: APRMPC's W (w_bound) is each run's own disturbance bound
+    known_timing = false     # true: every controller is told the run's delay and lag
 
     [controllers.aprmpc]     # keyword options of make_controller, per controller
     Np = 10
@@ -38,6 +41,11 @@ run gives APRMPC the acceleration box that covers that run's additive disturbanc
 mismatch along the reference (:mod:`aprmpc.campaign.inside_w`) — the researcher declares
 the disturbance they design for — so every run without a structural part lies inside
 APRMPC's ``W``.
+
+``known_timing`` (default false): with true, every controller is told the run's measurement
+delay (exactly, in samples) and its actuator time constant times the run's
+``lag_model_factor`` (the researcher's estimate of their drive), which it compensates
+(:mod:`aprmpc.control.timing`); with false the controllers run without knowing them.
 """
 
 from __future__ import annotations
@@ -72,6 +80,8 @@ DIMENSIONS: dict[str, tuple[object, str]] = {
     "noise_v": (0.0, "measurement noise std on v [rad/s]"),
     "measurement_delay": (0, "measurement delay [samples]"),
     "actuator_lag": (0.0, "first-order actuator time constant [s]"),
+    "lag_model_factor": (1.0, "factor on the lag time constant the controllers are told "
+                              "(with known_timing)"),
     "elastic_frequency": (0.0, "joint spring: locked-motor natural frequency sqrt(K/J) [rad/s]"),
     "elastic_damping": (0.1, "joint damper: damping ratio of that mode"),
     "motor_inertia_ratio": (0.5, "motor inertia as a share of the joint's effective inertia"),
@@ -197,6 +207,14 @@ class CampaignSpec:
         Wall-time budget of one run [s].
     declare_w : bool
         Give APRMPC each run's own disturbance bound as its ``W`` (module docstring).
+    known_timing : bool
+        Tell every controller the run's measurement delay and actuator lag (module
+        docstring).
+    lost_error, lost_after : float
+        A run whose measured tracking error ``max_i |q_i − q_r,i|`` stays above
+        ``lost_error`` [rad] for ``lost_after`` [s] is stopped and recorded as ``lost``
+        (a wall-time budget, like ``max_wall_s``: the runs an MPC loses otherwise spend
+        10–60 s solving failing QPs); ``lost_error = 0`` never stops a run.
     """
 
     name: str
@@ -211,16 +229,23 @@ class CampaignSpec:
     faults: dict = field(default_factory=dict)
     max_wall_s: float = 60.0
     declare_w: bool = False
+    known_timing: bool = False
+    lost_error: float = 0.0
+    lost_after: float = 1.0
     source: str = ""
 
     def spec_hash(self) -> str:
         """Hash of everything that defines the runs, **except** ``runs_per_arm`` (so a
-        campaign can be extended by asking for more runs) [16 hex digits]."""
+        campaign can be extended by asking for more runs) and the lost-run rule (a budget)
+        [16 hex digits]."""
         d = asdict(self)
         d.pop("runs_per_arm")
         d.pop("source")
-        if not d["declare_w"]:  # the hash of a campaign made before the option is kept
-            d.pop("declare_w")
+        d.pop("lost_error")  # a budget, like the run ids leave it out
+        d.pop("lost_after")
+        for key in ("declare_w", "known_timing"):  # hashes of campaigns made before the
+            if not d[key]:                         # options are kept
+                d.pop(key)
         text = json.dumps(d, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -254,7 +279,8 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
                          "controllers, scenario, faults")
     c = dict(data.get("campaign", {}))
     keys = {"name", "seed", "runs_per_arm", "duration", "Ts", "arms", "controllers",
-            "exclude_controllers", "max_wall_s", "declare_w"}
+            "exclude_controllers", "max_wall_s", "declare_w", "known_timing", "lost_error",
+            "lost_after"}
     if set(c) - keys:
         raise ValueError(f"[campaign]: unknown key(s) {sorted(set(c) - keys)}; keys are "
                          f"{sorted(keys)}")
@@ -265,10 +291,17 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
         controllers=_resolve_controllers(c.get("controllers", "all"),
                                          c.get("exclude_controllers", [])),
         max_wall_s=float(c.get("max_wall_s", 60.0)), source=source)
-    declare = c.get("declare_w", False)
-    if not isinstance(declare, bool):
-        raise ValueError(f"[campaign]: declare_w must be true or false, got {declare!r}")
-    spec.declare_w = declare
+    for key in ("declare_w", "known_timing"):
+        flag = c.get(key, False)
+        if not isinstance(flag, bool):
+            raise ValueError(f"[campaign]: {key} must be true or false, got {flag!r}")
+        setattr(spec, key, flag)
+    for key in ("lost_error", "lost_after"):
+        val = c.get(key, getattr(spec, key))
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+                math.isfinite(val) and val >= 0):
+            raise ValueError(f"[campaign]: {key} must be a number >= 0, got {val!r}")
+        setattr(spec, key, float(val))
     if spec.runs_per_arm < 0 or not (spec.duration > 0 and spec.Ts > 0):
         raise ValueError("[campaign]: runs_per_arm must be >= 0, duration and Ts > 0")
     if not spec.arms:

@@ -12,6 +12,9 @@ is :func:`run_id`. Statuses:
 ``setup_error`` the controller or plant refused to be built (e.g. the tube leaves no
                admissible input)
 ``timeout``    the run used more wall time than its budget (``max_wall_s``)
+``lost``       the measured tracking error stayed above ``lost_error`` [rad] for
+               ``lost_after`` [s]: the run was stopped (a lost arm; its metrics are of
+               the samples run)
 ``worker_died`` the process running it died (set by the engine)
 ============== ===========================================================
 
@@ -52,8 +55,9 @@ def canonical(obj: object) -> str:
 def run_id(spec: dict) -> str:
     """16-hex-digit id of a run: the hash of everything that defines it."""
     keys = ("arm", "controller", "options", "index", "duration", "Ts", "params")
-    if spec.get("declare_w"):
-        keys += ("declare_w",)
+    for key in ("declare_w", "known_timing"):  # only when set: older ids are kept
+        if spec.get(key):
+            keys += (key,)
     return hashlib.sha256(canonical({k: spec[k] for k in keys}).encode()).hexdigest()[:16]
 
 
@@ -66,13 +70,22 @@ class RunTimeout(RuntimeError):
     """A run exceeded its wall-time budget."""
 
 
-class _Budgeted:
-    """The controller, with a wall-time budget checked before every step."""
+class RunLost(RuntimeError):
+    """The run's tracking error stayed above the campaign's ``lost_error``."""
 
-    def __init__(self, controller, budget_s: float) -> None:
+
+class _Budgeted:
+    """The controller, with a wall-time budget and the lost-run rule checked before every
+    step (``lost_error`` 0: no rule)."""
+
+    def __init__(self, controller, budget_s: float | None, lost_error: float = 0.0,
+                 lost_after: float = 1.0) -> None:
         self._inner = controller
-        self._deadline = time.perf_counter() + budget_s
+        self._deadline = time.perf_counter() + budget_s if budget_s else float("inf")
         self._budget = budget_s
+        self._lost_error, self._lost_after = float(lost_error), float(lost_after)
+        self._lost_since: float | None = None
+        self._nq = controller.nq
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
@@ -80,6 +93,16 @@ class _Budgeted:
     def step(self, t, x):
         if time.perf_counter() > self._deadline:
             raise RunTimeout(f"wall-time budget of {self._budget:g} s exceeded")
+        if self._lost_error > 0:
+            err = np.abs(np.asarray(x[: self._nq]) - self._inner.reference(t)[0]).max()
+            if err > self._lost_error:  # NaN (a rejected measurement) compares False
+                if self._lost_since is None:
+                    self._lost_since = t
+                elif t - self._lost_since >= self._lost_after - 1e-9:
+                    raise RunLost(f"tracking error above {self._lost_error:g} rad for "
+                                  f"{self._lost_after:g} s (max |q - q_r| = {err:.3g} rad)")
+            elif err == err:
+                self._lost_since = None
         return self._inner.step(t, x)
 
 
@@ -97,6 +120,8 @@ def _classify(status: str) -> tuple[str, str | None, float | None]:
         return "diverged", f"{kind}: {msg}", t
     if kind == "RunTimeout":
         return "timeout", f"{kind}: {msg}", t
+    if kind == "RunLost":
+        return "lost", f"{kind}: {msg}", t
     return "exception", f"{kind}: {msg}", t
 
 
@@ -144,6 +169,8 @@ def execute(spec: dict, *, record_predictions: bool = False) -> tuple[dict, RunR
         bound = inside_w.acceleration_bound(robot, params, config, reference,
                                             spec["duration"], spec["Ts"])
         options = dict(spec.get("options", {}))
+        if spec.get("known_timing"):  # the campaign's own options for a controller win
+            options = {**sampler.told_timing(params), **options}
         aprmpc_options = dict(spec.get("aprmpc_options", {}))
         if spec.get("declare_w"):
             options = inside_w.declared_options(spec["controller"], options, bound)
@@ -162,9 +189,10 @@ def execute(spec: dict, *, record_predictions: bool = False) -> tuple[dict, RunR
         row["wall_s"] = time.perf_counter() - start
         row["finished_at"] = time.time()
         return row, None
-    budget = spec.get("max_wall_s")
-    if budget:
-        controller = _Budgeted(controller, float(budget))
+    budget, lost = spec.get("max_wall_s"), float(spec.get("lost_error") or 0.0)
+    if budget or lost:
+        controller = _Budgeted(controller, budget and float(budget), lost,
+                               float(spec.get("lost_after", 1.0)))
     record = run(controller, plant, spec["duration"], record_predictions=record_predictions,
                  meta={"campaign_run": row["run_id"], "spec": spec})
     status, text, t_fail = _classify(record.meta["status"])
