@@ -171,6 +171,7 @@ Hotpath::Hotpath(nb::dict d) {
   qpconf_.eps_infeasible = f64(d, "eps_infeasible");
   qpconf_.max_iter = static_cast<int>(i64(d, "max_iter"));
   qpconf_.max_iter_in = static_cast<int>(i64(d, "max_iter_in"));
+  qpconf_.max_iter_after_failure = static_cast<int>(i64(d, "max_iter_after_failure"));
   qpconf_.verbose = flag(d, "verbose");
 
   // Python objects
@@ -525,7 +526,11 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   solver_ns = 0.0;
   if (capture) calls.clear();
   int iters = 0, it = 0;
+  // CondensedQP.set_max_iter: the lower limit while the last step's first QP failed
+  set_iteration_limit(troubled_ ? std::min(qpconf_.max_iter, qpconf_.max_iter_after_failure)
+                                : qpconf_.max_iter);
   bool ok = solve(&iters);
+  troubled_ = !ok;
   int status = QP_OK;
   if (!ok && enforce) {
     set_terminal_bounds(false);
@@ -687,6 +692,13 @@ void Hotpath::set_terminal_bounds(bool enforce) {
 }
 
 // ------------------------------------------------------------------------------ solves
+void Hotpath::set_iteration_limit(int k) {
+  if (k == max_iter_now_) return;
+  max_iter_now_ = k;
+  for (DenseQP* q : {qp_red_.get(), qp_full_.get(), qp_soft_.get()})
+    if (q) q->set_max_iter(k);
+}
+
 bool Hotpath::run_qp(DenseQP& qp, int which, const double* C, const double* l, const double* u,
                      const double* lb, const double* ub, const double* H, const double* g,
                      const double* warm, int* iters) {
@@ -742,7 +754,10 @@ bool Hotpath::solve(int* iters) {
 bool Hotpath::solve_soft(int* iters) {
   // CondensedQP.solve_soft: l - s sigma <= C_rows dU <= u + s sigma, s >= 0, cost + rho s
   const long N = N_, m = static_cast<long>(Np_) * nr_;
-  if (!qp_soft_) qp_soft_ = std::make_unique<DenseQP>(N + 1, 2 * m, qpconf_);
+  if (!qp_soft_) {
+    qp_soft_ = std::make_unique<DenseQP>(N + 1, 2 * m, qpconf_);
+    qp_soft_->set_max_iter(max_iter_now_);
+  }
   Hs_ = RowMat::Zero(N + 1, N + 1);
   Hs_.topLeftCorner(N, N) = cond_->H;
   Hs_(N, N) = 1e-6;

@@ -100,6 +100,9 @@ class Hotpath {
   std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
+  bool troubled_ = false;  // the last step's first QP failed
+  int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
+  void set_iteration_limit(int k);
   long k_prev_ = -1;
   int plan_age_;
   bool terminal_next_ = false;

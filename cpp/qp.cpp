@@ -32,6 +32,8 @@ DenseQP::DenseQP(int n, int n_in, const QPConf& c)
 
 DenseQP::~DenseQP() = default;
 
+void DenseQP::set_max_iter(int k) { impl_->qp.settings.max_iter = k; }
+
 bool DenseQP::run(const double* H, const double* g, const double* C, const double* l,
                   const double* u, const double* lb, const double* ub, const double* warm,
                   int* iters) {

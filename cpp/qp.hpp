@@ -8,7 +8,7 @@ namespace hp {
 
 struct QPConf {
   double eps_abs = 1e-6, eps_rel = 0.0, eps_infeasible = 1e-9;
-  int max_iter = 500, max_iter_in = 20;
+  int max_iter = 500, max_iter_in = 20, max_iter_after_failure = 50;
   bool verbose = false;
 };
 
@@ -26,6 +26,7 @@ class DenseQP {
   bool run(const double* H, const double* g, const double* C, const double* l, const double* u,
            const double* lb, const double* ub, const double* warm, int* iters);
   const double* x() const;  // the last solution (valid until the next run)
+  void set_max_iter(int k);  // ProxQP's iteration limit for the next runs
   int n() const { return n_; }
   int n_in() const { return n_in_; }
   bool initialised() const { return initialised_; }

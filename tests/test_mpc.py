@@ -307,3 +307,45 @@ def test_without_a_terminal_set_the_controller_starts_says_so_and_tracks(caplog)
     assert any("no terminal set" in r.getMessage() for r in caplog.records)
     assert rec.meta["metrics"]["rmse_tail"] < 1e-4
     assert ctrl.fallbacks == 0
+
+
+@pytest.mark.parametrize("backend", ["python", "cpp"])
+def test_the_iteration_limit_drops_after_a_failed_qp_and_returns_after_a_solved_one(
+        three_link, backend):
+    """QPSettings.max_iter_after_failure: a state far outside the velocity limits makes the
+    hard QP infeasible; the first such step iterates to max_iter (500) in every solve it
+    tries, the next one to 50; a step whose first QP solves restores the full limit."""
+    from aprmpc.control import hotpath
+
+    if backend == "cpp" and not hotpath.available():
+        pytest.skip("aprmpc._hotpath is not built")
+    ref = aprmpc.PaperReference()
+    ctrl = APRMPC(three_link, ref, 0.01, backend=backend)
+    ctrl.reset(0.0)
+    x = np.concatenate([ref(0.0)[0], np.zeros(3)])
+    ctrl.step(0.0, x)
+    bad = x.copy()
+    bad[3:] = 5 * three_link.v_max
+    ctrl.step(0.01, bad)
+    first = ctrl.info.qp_iter
+    ctrl.step(0.02, bad)
+    second = ctrl.info.qp_iter
+    assert ctrl.info.qp_status != 0 and first > 1000 and second < first / 5, (first, second)
+    if backend == "python":
+        assert ctrl.qp._max_iter_now == 50
+    for t in (0.03, 0.04):
+        ctrl.step(t, np.concatenate(ref(t)[:2]))
+    if backend == "python":
+        assert ctrl.qp._max_iter_now == 500
+
+
+def test_slow_start_up_solves_keep_the_full_iteration_limit():
+    """The SO-100's first QPs need up to ~430 iterations and solve: with the default limits
+    it starts without a fallback; one limit of 50 for every solve would fall back there."""
+    robot = aprmpc.load_robot("so100")
+    ref = aprmpc.default_reference(robot)
+    plant_cfg = aprmpc.make_scenario("nominal", robot).config
+    rec = aprmpc.run(APRMPC(robot, ref, 0.01), aprmpc.Plant(robot, plant_cfg), 1.0)
+    assert int(rec.fallback.sum()) == 0 and rec.qp_iter.max() > 50
+    flat = APRMPC(robot, ref, 0.01, qp=QPSettings(max_iter=50))
+    assert int(aprmpc.run(flat, aprmpc.Plant(robot, plant_cfg), 1.0).fallback.sum()) > 0

@@ -42,11 +42,17 @@ class QPSettings:
         Absolute primal/dual residual tolerance (on the objective-scaled problem).
     max_iter : int
         Iteration limit; reaching it counts as a failure (then the relaxed and the soft QP,
-        then the fallback). The solves of the documented scenarios take at most 18 on every
-        arm; at 500 a QP the arm's state had made infeasible iterated up to 0.4 s per step
-        before it was declared failed, and the campaign's lost runs spent minutes there
-        (50: the same records on nominal, peer_task, disturbed and payload_pickup on three
-        arms, 3.6× less time on the 24 slowest campaign runs, none of them changing verdict).
+        then the fallback).
+    max_iter_after_failure : int
+        The limit (if lower than ``max_iter``) while the previous step's first QP failed
+        (back to ``max_iter`` after a step whose first QP solved). A QP the arm's state has
+        made infeasible runs to its limit before it is declared failed (the infeasibility
+        thresholds are tight, see ``eps_infeasible``): at 500 the steps of a lost run took
+        up to 0.4 s and the campaign's lost runs minutes. One limit of 50 for every solve
+        gave the same records on the documented scenarios (at most 18 iterations) and 3.6×
+        less time on the 24 slowest campaign runs, but made the SO-100's and SO-101's start-
+        up solves (77–427 iterations, all solved) fall back: the lower limit applies only
+        after a failure.
     max_iter_in : int
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
@@ -66,7 +72,8 @@ class QPSettings:
 
     eps_abs: float = 1e-6
     eps_rel: float = 0.0
-    max_iter: int = 50
+    max_iter: int = 500
+    max_iter_after_failure: int = 50
     max_iter_in: int = 20
     verbose: bool = False
     screening: bool = True
@@ -141,6 +148,7 @@ class CondensedQP:
         for qp in (self.qp, self.qp_reduced):
             _configure(qp, self.settings)
         self._soft = None
+        self._max_iter_now = self.settings.max_iter
         self._initialised = [False, False]
 
     def reset(self) -> None:
@@ -148,6 +156,15 @@ class CondensedQP:
         a run): a run after ``reset`` repeats the first exactly."""
         self.x = np.zeros(self.n)
         self._make_solvers()
+
+    def set_max_iter(self, k: int) -> None:
+        """ProxQP's iteration limit for the next solves (every solver of this QP)."""
+        if k == self._max_iter_now:
+            return
+        self._max_iter_now = k
+        for qp in (self.qp, self.qp_reduced, self._soft):
+            if qp is not None:
+                qp.settings.max_iter = k
 
     def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray,
                  V_inv: np.ndarray | None = None) -> None:
@@ -254,6 +271,7 @@ class CondensedQP:
         if self._soft is None:
             self._soft = _PROXQP.dense.QP(n + 1, 0, 2 * m, box_constraints=True)
             _configure(self._soft, self.settings)
+            self._soft.settings.max_iter = self._max_iter_now
             self._soft_init = False
         H = np.zeros((n + 1, n + 1))
         H[:n, :n] = self.H

@@ -133,6 +133,8 @@ MPC_OPTIONS = {
     "soft_constraints": True,
     "braking": True,
     "refresh_tol": 0.02,
+    "measurement_delay": 0,   # the paper's plant measures without delay
+    "actuator_lag": 0.0,      # and its model has no actuator lag
 }
 #: The controllers built on MPC_OPTIONS, and what each changes. "aprmpc-paper" is APRMPC
 #: with the paper's eq.-16 law (the only estimator with a λ); "mpc" and "ofmpc" repeat what
@@ -153,7 +155,8 @@ PAPER_LAW = "aprmpc-paper"  #: the paper's algorithm: APRMPC with eq. 16 (λ swe
 #: ProxQP accuracy of the MPC's QP (aprmpc.control.condensed_qp.QPSettings fields); the other
 #: fields (exact speed-ups such as screening) keep the library's defaults and are recorded
 #: per run in settings.json ("controllers").
-QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "verbose": False}
+QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "max_iter_after_failure": 50,
+              "verbose": False}
 
 FAIR_PID_BANDWIDTH = 15.0  #: [rad/s], aprmpc.FairPID's default; see fair_pid_bandwidth_bound()
 CTC_GAINS = {"kp": 400.0, "kd": 40.0}  #: computed torque, critically damped at 20 rad/s
