@@ -187,13 +187,23 @@ def attach(ctrl) -> None:
         return
     hp = ext.Hotpath(spec(ctrl))
     ctrl._hotpath = hp
-    # instance attributes shadow the methods: one C++ call per step, no Python frame (with
-    # timing compensation the Python step wraps the C++ core: the predictor and the lag
-    # inverse are outside the compiled step)
+    ctrl._step = hp.core
+    bind_step(ctrl)
+    ctrl.backend = "cpp"
+
+
+def bind_step(ctrl) -> None:
+    """Instance attributes shadow the methods: one C++ call per step, no Python frame —
+    unless the controller compensates timing, whose predictor and lag inverse are outside
+    the compiled step: then ``Controller.step`` wraps the C++ core. No-op without a hot
+    path."""
+    hp = getattr(ctrl, "_hotpath", None)
+    if hp is None:
+        return
     if ctrl.timing is None:
         ctrl.step = hp.step
-    ctrl._step = hp.core
-    ctrl.backend = "cpp"
+    else:
+        ctrl.__dict__.pop("step", None)
 
 
 def detach(ctrl) -> None:

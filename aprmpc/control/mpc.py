@@ -394,12 +394,7 @@ class RobustAdaptiveMPC(Controller):
     def set_timing(self, measurement_delay: int = 0,
                    actuator_lag: float | np.ndarray = 0.0) -> None:
         super().set_timing(measurement_delay, actuator_lag)
-        hp = getattr(self, "_hotpath", None)
-        if hp is not None:  # the C++ step validates and steps alone only without timing
-            if self.timing is None:
-                self.step = hp.step
-            else:
-                self.__dict__.pop("step", None)
+        hotpath.bind_step(self)
 
     def _build(self, t0: float) -> None:
         """Certify the tube, the terminal set and the reference projection along the

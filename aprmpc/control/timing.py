@@ -97,6 +97,7 @@ class TimingCompensator:
         self.delay, self.lag = check_timing(measurement_delay, actuator_lag, n)
         self.tau_max = np.asarray(tau_max, dtype=float)
         self._lagged = self.lag > 0
+        self._any_lag = bool(self._lagged.any())
         T = np.where(self._lagged, self.lag, 1.0)
         self._a = np.where(self._lagged, np.exp(-self.Ts / T), 0.0)
         self._gain = 1.0 / (1.0 - self._a)
@@ -109,12 +110,12 @@ class TimingCompensator:
     def actuator_state(self) -> np.ndarray | None:
         """The lagged actuators' output the compensator expects now [N·m], shape (nv,)
         (None before the first step or without lag)."""
-        return None if self._tau_a is None else self._tau_a.copy()
+        return None if self._tau_a is None else np.where(self._lagged, self._tau_a, 0.0)
 
     @property
     def active(self) -> bool:
         """Whether there is anything to compensate."""
-        return bool(self.delay or self._lagged.any())
+        return bool(self.delay or self._any_lag)
 
     def reset(self) -> None:
         """Forget the torque history and the actuator state (a new run)."""
@@ -128,7 +129,7 @@ class TimingCompensator:
         """The state now, shape (2 nv,), from the measured (delayed) ``x``: ``x`` itself
         without delay, else ``x`` integrated over the remembered samples (``x`` when the
         prediction is not finite)."""
-        if self._tau_a is None and self._lagged.any():
+        if self._tau_a is None and self._any_lag:
             self._tau_a = np.where(self._lagged, self.robot.gravity(x[: self.robot.nq]), 0.0)
         if not self.delay or not self._history:
             self.prediction = x
@@ -146,12 +147,12 @@ class TimingCompensator:
         demand before clipping; remembers what the actuators deliver over the sample
         (:attr:`delivered`) and the law's torque (:attr:`requested`)."""
         self.requested = u
-        if self._lagged.any():
-            tau_a = self._tau_a if self._tau_a is not None else np.where(self._lagged, u, 0.0)
-            demand = np.where(self._lagged, (u - self._a * tau_a) * self._gain, u)
+        if self._any_lag:  # a joint without lag has a = 0, gain 1, beta 0: cmd = u
+            tau_a = self._tau_a if self._tau_a is not None else u
+            demand = (u - self._a * tau_a) * self._gain
             cmd = np.clip(demand, -self.tau_max, self.tau_max)
-            delivered = np.where(self._lagged, cmd + (tau_a - cmd) * self._beta, cmd)
-            self._tau_a = np.where(self._lagged, self._a * tau_a + (1.0 - self._a) * cmd, 0.0)
+            delivered = cmd + (tau_a - cmd) * self._beta
+            self._tau_a = self._a * tau_a + (1.0 - self._a) * cmd
         else:
             demand = cmd = delivered = u
         self.delivered = delivered
