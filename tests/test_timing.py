@@ -195,3 +195,17 @@ def test_every_controller_takes_the_timing_options(three_link, name):
     assert aprmpc.make_controller(name, three_link, ref, TS).timing is None
     assert aprmpc.make_controller(name, three_link, ref, TS, measurement_delay=1,
                                   actuator_lag=0.02).timing is not None
+
+
+def test_the_demand_before_clipping_survives_the_compensation(three_link):
+    """Input-limit hits are counted on the demand before clipping: with a delay only, the
+    law's own unclipped demand is kept; with a lag, the inverse's demand (beyond the limits
+    where the law's torque is at them)."""
+    ref = aprmpc.default_reference(three_link)
+    x = np.concatenate([ref(0.0)[0] + 0.5, np.zeros(3)])  # far off: the law saturates
+    for timing in ({"measurement_delay": 1}, {"actuator_lag": 0.02}):
+        ctrl = aprmpc.make_controller("ctc", three_link, ref, TS, kp=4e4, **timing)
+        ctrl.reset(0.0)
+        tau = ctrl.step(0.0, x)
+        assert np.all(np.abs(tau) <= three_link.tau_max)
+        assert np.any(np.abs(ctrl.info.demand) > three_link.tau_max), timing

@@ -230,7 +230,9 @@ class Controller(ABC):
             info.measurement_rejected, info.output_rejected = True, False
             tau = self._safe_torque(t)
         if self.timing is not None:
-            tau, info.demand = self.timing.command(tau)
+            tau, demand = self.timing.command(tau)
+            if demand is not None:
+                info.demand = demand
         self._step_last_t = t
         self._step_last_tau = tau.copy()
         info.compute_time = time.perf_counter() - start

@@ -142,10 +142,11 @@ class TimingCompensator:
         self.prediction = xp
         return xp
 
-    def command(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """The command that makes the actuators deliver ``u`` [N·m], shape (nv,), and its
-        demand before clipping; remembers what the actuators deliver over the sample
-        (:attr:`delivered`) and the law's torque (:attr:`requested`)."""
+        demand before clipping (None without lag: the law's own demand stands); remembers
+        what the actuators deliver over the sample (:attr:`delivered`) and the law's
+        torque (:attr:`requested`)."""
         self.requested = u
         if self._any_lag:  # a joint without lag has a = 0, gain 1, beta 0: cmd = u
             tau_a = self._tau_a if self._tau_a is not None else u
@@ -153,8 +154,9 @@ class TimingCompensator:
             cmd = np.clip(demand, -self.tau_max, self.tau_max)
             delivered = cmd + (tau_a - cmd) * self._beta
             self._tau_a = self._a * tau_a + (1.0 - self._a) * cmd
-        else:
-            demand = cmd = delivered = u
+        else:  # the command is the law's own torque: its demand stays the law's
+            cmd = delivered = u
+            demand = None
         self.delivered = delivered
         if self.delay:
             self._history.append(np.array(delivered, dtype=float))
