@@ -172,6 +172,7 @@ Hotpath::Hotpath(nb::dict d) {
   qpconf_.max_iter = static_cast<int>(i64(d, "max_iter"));
   qpconf_.max_iter_in = static_cast<int>(i64(d, "max_iter_in"));
   qpconf_.max_iter_after_failure = static_cast<int>(i64(d, "max_iter_after_failure"));
+  qpconf_.failure_memory = static_cast<int>(i64(d, "failure_memory"));
   qpconf_.verbose = flag(d, "verbose");
 
   // Python objects
@@ -530,7 +531,7 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   set_iteration_limit(troubled_ ? std::min(qpconf_.max_iter, qpconf_.max_iter_after_failure)
                                 : qpconf_.max_iter);
   bool ok = solve(&iters);
-  troubled_ = !ok;
+  troubled_ = ok ? std::max(troubled_ - 1, 0) : qpconf_.failure_memory;
   int status = QP_OK;
   if (!ok && enforce) {
     set_terminal_bounds(false);
@@ -755,7 +756,7 @@ bool Hotpath::solve_soft(int* iters) {
   // CondensedQP.solve_soft: l - s sigma <= C_rows dU <= u + s sigma, s >= 0, cost + rho s
   const long N = N_, m = static_cast<long>(Np_) * nr_;
   if (!qp_soft_) {
-    qp_soft_ = std::make_unique<DenseQP>(N + 1, 2 * m, qpconf_);
+    qp_soft_ = std::make_unique<DenseQP>(N + 1, 2 * m, qpconf_, true);  // see solve_soft
     qp_soft_->set_max_iter(max_iter_now_);
   }
   Hs_ = RowMat::Zero(N + 1, N + 1);

@@ -100,7 +100,7 @@ class Hotpath {
   std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
-  bool troubled_ = false;  // the last step's first QP failed
+  int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
   void set_iteration_limit(int k);
   long k_prev_ = -1;

@@ -13,11 +13,13 @@ using CVec = Eigen::Map<const Eigen::VectorXd>;
 
 struct DenseQPImpl {
   pq::dense::QP<double> qp;
-  DenseQPImpl(int n, int n_in) : qp(n, 0, n_in, true) {}
+  DenseQPImpl(int n, int n_in, bool primal_dual)
+      : qp(n, 0, n_in, true, pq::HessianType::Dense,
+           primal_dual ? pq::DenseBackend::PrimalDualLDLT : pq::DenseBackend::Automatic) {}
 };
 
-DenseQP::DenseQP(int n, int n_in, const QPConf& c)
-    : n_(n), n_in_(n_in), impl_(std::make_unique<DenseQPImpl>(n, n_in)) {
+DenseQP::DenseQP(int n, int n_in, const QPConf& c, bool primal_dual)
+    : n_(n), n_in_(n_in), impl_(std::make_unique<DenseQPImpl>(n, n_in, primal_dual)) {
   // condensed_qp._configure
   auto& st = impl_->qp.settings;
   st.eps_abs = c.eps_abs;

@@ -8,7 +8,7 @@ namespace hp {
 
 struct QPConf {
   double eps_abs = 1e-6, eps_rel = 0.0, eps_infeasible = 1e-9;
-  int max_iter = 500, max_iter_in = 20, max_iter_after_failure = 50;
+  int max_iter = 500, max_iter_in = 20, max_iter_after_failure = 50, failure_memory = 100;
   bool verbose = false;
 };
 
@@ -16,7 +16,8 @@ struct DenseQPImpl;
 
 class DenseQP {
  public:
-  DenseQP(int n, int n_in, const QPConf& conf);
+  // primal_dual: ProxQP's PrimalDualLDLT backend (else its automatic choice)
+  DenseQP(int n, int n_in, const QPConf& conf, bool primal_dual = false);
   ~DenseQP();
   DenseQP(const DenseQP&) = delete;
   DenseQP& operator=(const DenseQP&) = delete;

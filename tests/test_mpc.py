@@ -310,31 +310,39 @@ def test_without_a_terminal_set_the_controller_starts_says_so_and_tracks(caplog)
 
 
 @pytest.mark.parametrize("backend", ["python", "cpp"])
-def test_the_iteration_limit_drops_after_a_failed_qp_and_returns_after_a_solved_one(
+def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
         three_link, backend):
-    """QPSettings.max_iter_after_failure: a state far outside the velocity limits makes the
-    hard QP infeasible; the first such step iterates to max_iter (500) in every solve it
-    tries, the next one to 50; a step whose first QP solves restores the full limit."""
+    """QPSettings.max_iter_after_failure and failure_memory: a state far outside the velocity
+    limits makes the hard QP infeasible; the first such step iterates to max_iter (500) in
+    every solve it tries, a later one to 50 while one of the last ``failure_memory`` steps
+    failed (here 3, even after solved steps between), and to 500 again once that many steps
+    solved."""
     from aprmpc.control import hotpath
 
     if backend == "cpp" and not hotpath.available():
         pytest.skip("aprmpc._hotpath is not built")
     ref = aprmpc.PaperReference()
-    ctrl = APRMPC(three_link, ref, 0.01, backend=backend)
+    ctrl = APRMPC(three_link, ref, 0.01, backend=backend, qp=QPSettings(failure_memory=3))
     ctrl.reset(0.0)
     x = np.concatenate([ref(0.0)[0], np.zeros(3)])
-    ctrl.step(0.0, x)
     bad = x.copy()
     bad[3:] = 5 * three_link.v_max
-    ctrl.step(0.01, bad)
-    first = ctrl.info.qp_iter
-    ctrl.step(0.02, bad)
-    second = ctrl.info.qp_iter
-    assert ctrl.info.qp_status != 0 and first > 1000 and second < first / 5, (first, second)
-    if backend == "python":
-        assert ctrl.qp._max_iter_now == 50
-    for t in (0.03, 0.04):
-        ctrl.step(t, np.concatenate(ref(t)[:2]))
+    iters = {}
+
+    def step(k: int, state: str) -> None:
+        t = 0.01 * k
+        ctrl.step(t, bad if state == "bad" else np.concatenate(ref(t)[:2]))
+        iters[k] = ctrl.info.qp_iter
+        soft_or_fallback = ctrl.info.qp_status >= 2
+        assert soft_or_fallback == (state == "bad"), (k, ctrl.info.qp_status)
+
+    for k, state in enumerate(["good", "bad", "bad", "good", "good", "bad",
+                               "good", "good", "good", "bad"]):
+        step(k, state)
+    first = iters[1]
+    assert first > 1000, iters
+    assert iters[2] < first / 5 and iters[5] < first / 5, iters  # within the memory
+    assert iters[9] > 1000, iters  # three solved steps after the last failure
     if backend == "python":
         assert ctrl.qp._max_iter_now == 500
 
@@ -349,3 +357,12 @@ def test_slow_start_up_solves_keep_the_full_iteration_limit():
     assert int(rec.fallback.sum()) == 0 and rec.qp_iter.max() > 50
     flat = APRMPC(robot, ref, 0.01, qp=QPSettings(max_iter=50))
     assert int(aprmpc.run(flat, aprmpc.Plant(robot, plant_cfg), 1.0).fallback.sum()) > 0
+
+
+@pytest.mark.parametrize("field, value", [("max_iter", 0), ("max_iter_after_failure", -1),
+                                          ("failure_memory", -1), ("failure_memory", 1.5),
+                                          ("max_iter_in", True), ("eps_abs", 0.0),
+                                          ("soft_penalty", float("nan"))])
+def test_qp_settings_name_a_bad_field(field, value):
+    with pytest.raises(ValueError, match=f"QPSettings.{field}"):
+        QPSettings(**{field: value})

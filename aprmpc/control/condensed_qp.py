@@ -44,15 +44,20 @@ class QPSettings:
         Iteration limit; reaching it counts as a failure (then the relaxed and the soft QP,
         then the fallback).
     max_iter_after_failure : int
-        The limit (if lower than ``max_iter``) while the previous step's first QP failed
-        (back to ``max_iter`` after a step whose first QP solved). A QP the arm's state has
-        made infeasible runs to its limit before it is declared failed (the infeasibility
-        thresholds are tight, see ``eps_infeasible``): at 500 the steps of a lost run took
-        up to 0.4 s and the campaign's lost runs minutes. One limit of 50 for every solve
-        gave the same records on the documented scenarios (at most 18 iterations) and 3.6×
-        less time on the 24 slowest campaign runs, but made the SO-100's and SO-101's start-
-        up solves (77–427 iterations, all solved) fall back: the lower limit applies only
-        after a failure.
+        The limit (if lower than ``max_iter``) while one of the last ``failure_memory``
+        steps' first QP failed (back to ``max_iter`` after that many steps). A QP the arm's
+        state has made infeasible runs to its limit before it is declared failed (the
+        infeasibility thresholds are tight, see ``eps_infeasible``): at 500 the steps of a
+        lost run took up to 0.4 s and the campaign's lost runs minutes. One limit of 50 for
+        every solve gave the same records on the documented scenarios (at most 18
+        iterations) and 3.6× less time on the 24 slowest campaign runs, but made the
+        SO-100's and SO-101's start-up solves (77–427 iterations, all solved) fall back:
+        the lower limit applies only after a failure.
+    failure_memory : int
+        Steps [samples] the lower limit holds after a step whose first QP failed. With 1
+        (the limit back to ``max_iter`` after one solved step) the slowest campaign runs
+        (elastic joints: every other hard QP infeasible) alternated a solve at the lower
+        limit with a failing one at 500 (135 ms on UR5): such a run took 27 s, 7.8 s with 100.
     max_iter_in : int
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
@@ -74,12 +79,24 @@ class QPSettings:
     eps_rel: float = 0.0
     max_iter: int = 500
     max_iter_after_failure: int = 50
+    failure_memory: int = 100
     max_iter_in: int = 20
     verbose: bool = False
     screening: bool = True
     row_tol: float = 1e-6
     soft_penalty: float = 1e6
     eps_infeasible: float = 1e-9
+
+    def __post_init__(self) -> None:
+        for name, low in (("max_iter", 1), ("max_iter_after_failure", 1), ("max_iter_in", 1),
+                          ("failure_memory", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"QPSettings.{name} must be an integer >= {low}, got {value!r}")
+        for name in ("eps_abs", "row_tol", "soft_penalty", "eps_infeasible"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"QPSettings.{name} must be a finite number > 0, got {value!r}")
 
 
 def _configure(qp, s: QPSettings) -> None:
@@ -269,7 +286,10 @@ class CondensedQP:
         and the solutions agree. Sets :attr:`slack` (``s``, in units of ``σ``)."""
         n, m = self.n, self.n_in
         if self._soft is None:
-            self._soft = _PROXQP.dense.QP(n + 1, 0, 2 * m, box_constraints=True)
+            # PrimalDualLDLT: ProxQP's automatic choice (PrimalLDLT for 2m > n + 1 rows)
+            # took twice as long on the campaign's soft QPs (UR5, 61 x 360: 20 vs 10 ms)
+            self._soft = _PROXQP.dense.QP(n + 1, 0, 2 * m, True, _PROXQP.dense.HessianType.Dense,
+                                          _PROXQP.dense.DenseBackend.PrimalDualLDLT)
             _configure(self._soft, self.settings)
             self._soft.settings.max_iter = self._max_iter_now
             self._soft_init = False

@@ -372,7 +372,7 @@ class RobustAdaptiveMPC(Controller):
         self._plan_age = Np
         self._warm = np.zeros(Np * n)
         self._terminal_next = False
-        self._qp_troubled = False
+        self._qp_troubled = 0  # steps the lower iteration limit still holds
         self.timings = np.zeros(len(self.PHASES))
         self.fallbacks = 0
         self.relaxations = 0
@@ -843,13 +843,13 @@ class RobustAdaptiveMPC(Controller):
         rl = tab.rows(k + Np - 1, 1).start
         warm[-n:] = tab.K[rl] @ self._plan_end + tab.v_term[rl]
         c3 = clock()
-        # 4. solve, relax, soften, fall back (the lower iteration limit while the last
-        # step's first QP failed: QPSettings.max_iter_after_failure)
+        # 4. solve, relax, soften, fall back (the lower iteration limit while one of the
+        # last failure_memory steps' first QP failed: QPSettings.max_iter_after_failure)
         qs = qp.settings
         qp.set_max_iter(min(qs.max_iter, qs.max_iter_after_failure) if self._qp_troubled
                         else qs.max_iter)
         ok, iters = qp.solve(l, u, lb, ub, warm, lt, ut)
-        self._qp_troubled = not ok
+        self._qp_troubled = qs.failure_memory if not ok else max(self._qp_troubled - 1, 0)
         status = QP_OK
         if not ok and enforce:
             ok, it2 = qp.solve(l, u, lb, ub, warm)
