@@ -59,13 +59,31 @@ def machine() -> dict:
     }
 
 
+GIT_INFO_TTL = 30.0  #: [s] how long git_info reuses its answer (four git calls: ~12 ms)
+_git_cache: dict[str, tuple[float, dict | None]] = {}
+
+
 def git_info(path: str | Path | None = None) -> dict | None:
     """The git commit of the aprmpc source that is running, or None outside a checkout.
 
     Returns ``{"commit": sha, "dirty": bool}`` when ``path`` (default: the aprmpc
     package folder) is tracked in a git work tree whose files are the ones imported, and
-    None otherwise (a wheel install, no git, a package copied elsewhere).
+    None otherwise (a wheel install, no git, a package copied elsewhere). The answer is
+    reused for ``GIT_INFO_TTL`` seconds (a campaign worker records one per run).
     """
+    import time
+
+    key = str(path)
+    hit = _git_cache.get(key)
+    now = time.monotonic()
+    if hit is not None and now - hit[0] < GIT_INFO_TTL:
+        return None if hit[1] is None else dict(hit[1])
+    info = _git_info(path)
+    _git_cache[key] = (now, info)
+    return None if info is None else dict(info)
+
+
+def _git_info(path: str | Path | None) -> dict | None:
     import subprocess
 
     pkg = Path(path) if path is not None else Path(__file__).resolve().parent

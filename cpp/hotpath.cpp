@@ -173,6 +173,7 @@ Hotpath::Hotpath(nb::dict d) {
   qpconf_.max_iter_in = static_cast<int>(i64(d, "max_iter_in"));
   qpconf_.max_iter_after_failure = static_cast<int>(i64(d, "max_iter_after_failure"));
   qpconf_.failure_memory = static_cast<int>(i64(d, "failure_memory"));
+  qpconf_.max_iter_soft = static_cast<int>(i64(d, "max_iter_soft"));
   qpconf_.verbose = flag(d, "verbose");
 
   // Python objects
@@ -696,8 +697,7 @@ void Hotpath::set_terminal_bounds(bool enforce) {
 void Hotpath::set_iteration_limit(int k) {
   if (k == max_iter_now_) return;
   max_iter_now_ = k;
-  for (DenseQP* q : {qp_red_.get(), qp_full_.get(), qp_soft_.get()})
-    if (q) q->set_max_iter(k);
+  for (DenseQP* q : {qp_red_.get(), qp_full_.get()}) q->set_max_iter(k);  // not the soft QP
 }
 
 bool Hotpath::run_qp(DenseQP& qp, int which, const double* C, const double* l, const double* u,
@@ -757,7 +757,7 @@ bool Hotpath::solve_soft(int* iters) {
   const long N = N_, m = static_cast<long>(Np_) * nr_;
   if (!qp_soft_) {
     qp_soft_ = std::make_unique<DenseQP>(N + 1, 2 * m, qpconf_, true);  // see solve_soft
-    qp_soft_->set_max_iter(max_iter_now_);
+    qp_soft_->set_max_iter(std::min(qpconf_.max_iter, qpconf_.max_iter_soft));
   }
   Hs_ = RowMat::Zero(N + 1, N + 1);
   Hs_.topLeftCorner(N, N) = cond_->H;

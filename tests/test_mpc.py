@@ -314,7 +314,7 @@ def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
         three_link, backend):
     """QPSettings.max_iter_after_failure and failure_memory: a state far outside the velocity
     limits makes the hard QP infeasible; the first such step iterates to max_iter (500) in
-    every solve it tries, a later one to 50 while one of the last ``failure_memory`` steps
+    every hard solve it tries, a later one to 15 while one of the last ``failure_memory`` steps
     failed (here 3, even after solved steps between), and to 500 again once that many steps
     solved."""
     from aprmpc.control import hotpath
@@ -339,6 +339,9 @@ def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
     for k, state in enumerate(["good", "bad", "bad", "good", "good", "bad",
                                "good", "good", "good", "bad"]):
         step(k, state)
+        if backend == "python" and k == 2:  # the hard QPs' limit drops, the soft QP's stays
+            assert ctrl.qp._max_iter_now == 15
+            assert ctrl.qp._soft.settings.max_iter == 50
     first = iters[1]
     assert first > 1000, iters
     assert iters[2] < first / 5 and iters[5] < first / 5, iters  # within the memory

@@ -269,3 +269,38 @@ def test_package_exports():
     """The reference classes are exported at package level."""
     assert aprmpc.PaperReference is PaperReference
     assert aprmpc.MinimumJerk is MinimumJerk
+
+
+def _references(robot):
+    from aprmpc.model.reference import CallableReference, ProjectedReference
+    from aprmpc.sim.faults import JumpedReference, ReferenceJump
+
+    base = default_reference(robot)
+    n = robot.nq
+    span = 0.5 * (robot.q_max - robot.q_min)
+    return {
+        "paper": base,
+        "minimum_jerk": MinimumJerk(robot.q_home, robot.q_home + 0.2, 3.0),
+        "projected": ProjectedReference(base, robot.q_home - 0.2 * span,
+                                        robot.q_home + 0.2 * span, np.full(n, 0.05)),
+        "jumped": JumpedReference(base, [ReferenceJump(time=1.234, offset=np.full(n, 0.05))], n),
+        "callable": CallableReference(lambda t: base(t), n),
+    }
+
+
+@pytest.mark.parametrize("name", ["paper", "minimum_jerk", "projected", "jumped", "callable"])
+@pytest.mark.parametrize("arm", ["three_link", "panda"])
+def test_reference_grid_equals_the_reference_at_every_sample(name, arm):
+    """ReferenceGrid(ref, t0, Ts)(k) == ref(t0 + Ts k) bit for bit, across chunk edges and
+    after jumping back and forth (the closed loop's log and the lost-run rule use it)."""
+    from aprmpc.model.reference import ReferenceGrid
+
+    robot = aprmpc.load_robot(arm)
+    ref = _references(robot)[name]
+    t0, Ts = 0.37, 0.01
+    grid = ReferenceGrid(ref, t0, Ts, chunk=64)
+    for k in [*range(0, 300), 5, 700, 63, 64, 65]:
+        t = t0 + Ts * k
+        assert grid.time(k) == t
+        for got, want in zip(grid(k), ref(t), strict=True):
+            assert np.array_equal(got, want), (name, k)

@@ -38,6 +38,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..control.factory import make_controller
+from ..model.reference import ReferenceGrid
 from ..model.robot import RobotModel, load_robot
 from ..records.record import RunRecord
 from ..sim.plant import Plant
@@ -86,6 +87,7 @@ class _Budgeted:
         self._lost_error, self._lost_after = float(lost_error), float(lost_after)
         self._lost_since: float | None = None
         self._nq = controller.nq
+        self._grid: ReferenceGrid | None = None  # the reference on the run's sample grid
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
@@ -94,7 +96,7 @@ class _Budgeted:
         if time.perf_counter() > self._deadline:
             raise RunTimeout(f"wall-time budget of {self._budget:g} s exceeded")
         if self._lost_error > 0:
-            err = np.abs(np.asarray(x[: self._nq]) - self._inner.reference(t)[0]).max()
+            err = np.abs(np.asarray(x[: self._nq]) - self._reference_q(t)).max()
             if err > self._lost_error:  # NaN (a rejected measurement) compares False
                 if self._lost_since is None:
                     self._lost_since = t
@@ -104,6 +106,15 @@ class _Budgeted:
             elif err == err:
                 self._lost_since = None
         return self._inner.step(t, x)
+
+    def _reference_q(self, t: float) -> np.ndarray:
+        grid = self._grid
+        if grid is None:
+            grid = self._grid = ReferenceGrid(self._inner.reference, t, self._inner.Ts)
+        k = round((t - grid.t0) / grid.Ts)
+        if k >= 0 and grid.time(k) == t:
+            return grid(k)[0]
+        return self._inner.reference(t)[0]  # off the grid (never in aprmpc.run)
 
 
 _FAILED = re.compile(r"failed at t = ([0-9.eE+-]+) s: (\w+): (.*)", re.S)

@@ -58,6 +58,10 @@ class QPSettings:
         (the limit back to ``max_iter`` after one solved step) the slowest campaign runs
         (elastic joints: every other hard QP infeasible) alternated a solve at the lower
         limit with a failing one at 500 (135 ms on UR5): such a run took 27 s, 7.8 s with 100.
+    max_iter_soft : int
+        The soft QP's limit (if lower than ``max_iter``). It runs only after the hard QP
+        failed, is always feasible and solved in 9–12 outer iterations on the campaign's
+        slowest runs (at most 50 seen).
     max_iter_in : int
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
@@ -78,8 +82,9 @@ class QPSettings:
     eps_abs: float = 1e-6
     eps_rel: float = 0.0
     max_iter: int = 500
-    max_iter_after_failure: int = 50
+    max_iter_after_failure: int = 15
     failure_memory: int = 100
+    max_iter_soft: int = 50
     max_iter_in: int = 20
     verbose: bool = False
     screening: bool = True
@@ -89,7 +94,7 @@ class QPSettings:
 
     def __post_init__(self) -> None:
         for name, low in (("max_iter", 1), ("max_iter_after_failure", 1), ("max_iter_in", 1),
-                          ("failure_memory", 0)):
+                          ("max_iter_soft", 1), ("failure_memory", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"QPSettings.{name} must be an integer >= {low}, got {value!r}")
@@ -175,13 +180,13 @@ class CondensedQP:
         self._make_solvers()
 
     def set_max_iter(self, k: int) -> None:
-        """ProxQP's iteration limit for the next solves (every solver of this QP)."""
+        """ProxQP's iteration limit for the next hard solves (the reduced and the full QP;
+        the soft QP keeps ``settings.max_iter_soft``)."""
         if k == self._max_iter_now:
             return
         self._max_iter_now = k
-        for qp in (self.qp, self.qp_reduced, self._soft):
-            if qp is not None:
-                qp.settings.max_iter = k
+        for qp in (self.qp, self.qp_reduced):
+            qp.settings.max_iter = k
 
     def condense(self, A: np.ndarray, B: np.ndarray, D: np.ndarray, e0: np.ndarray,
                  V_inv: np.ndarray | None = None) -> None:
@@ -291,7 +296,8 @@ class CondensedQP:
             self._soft = _PROXQP.dense.QP(n + 1, 0, 2 * m, True, _PROXQP.dense.HessianType.Dense,
                                           _PROXQP.dense.DenseBackend.PrimalDualLDLT)
             _configure(self._soft, self.settings)
-            self._soft.settings.max_iter = self._max_iter_now
+            self._soft.settings.max_iter = min(self.settings.max_iter,
+                                               self.settings.max_iter_soft)
             self._soft_init = False
         H = np.zeros((n + 1, n + 1))
         H[:n, :n] = self.H

@@ -258,7 +258,7 @@ def spec(ctrl) -> dict:
         "eps_infeasible": float(qs.eps_infeasible), "max_iter": int(qs.max_iter),
         "max_iter_in": int(qs.max_iter_in), "verbose": bool(qs.verbose),
         "max_iter_after_failure": int(qs.max_iter_after_failure),
-        "failure_memory": int(qs.failure_memory),
+        "failure_memory": int(qs.failure_memory), "max_iter_soft": int(qs.max_iter_soft),
         # Python objects and the arrays written in place
         "controller": ctrl, "table": tab, "model": ctrl.model,
         "controller_step": Controller.step, "ndarray_type": np.ndarray,

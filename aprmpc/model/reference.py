@@ -204,6 +204,42 @@ class ProjectedReference(Reference):
         return q, v, a
 
 
+class ReferenceGrid:
+    """A reference on the sample grid ``t_k = t0 + Ts k``, evaluated ``chunk`` samples per
+    vectorised :meth:`Reference.sample` call (a closed loop asks for one sample per step:
+    one call each cost ~30 µs of numpy overhead). ``grid(k)`` equals ``reference(t0 + Ts
+    * k)`` exactly (the same float times through the same ufuncs).
+
+    Parameters
+    ----------
+    reference : Reference
+    t0, Ts : float
+        Grid start and spacing [s].
+    chunk : int
+        Samples per evaluation.
+    """
+
+    def __init__(self, reference: Reference, t0: float, Ts: float, chunk: int = 256) -> None:
+        self.reference, self.t0, self.Ts, self.chunk = reference, float(t0), float(Ts), chunk
+        self._start = None
+        self._q = self._v = self._a = None
+
+    def time(self, k: int) -> float:
+        """``t0 + Ts k`` [s], the float the grid evaluates at."""
+        return self.t0 + self.Ts * k
+
+    def __call__(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(q_r, v_r, a_r)`` at sample ``k`` (views into the chunk, shape (nq,) each)."""
+        start = self._start
+        if start is None or not start <= k < start + self.chunk:
+            start = k
+            t = self.t0 + self.Ts * np.arange(k, k + self.chunk)
+            self._q, self._v, self._a = self.reference.sample(t)
+            self._start = start
+        i = k - start
+        return self._q[i], self._v[i], self._a[i]
+
+
 def as_reference(ref: Reference | ReferenceFn, nq: int) -> Reference:
     """Return ``ref`` as a :class:`Reference` of size ``nq`` (wrapping plain callables)."""
     if isinstance(ref, Reference):

@@ -155,8 +155,8 @@ PAPER_LAW = "aprmpc-paper"  #: the paper's algorithm: APRMPC with eq. 16 (λ swe
 #: ProxQP accuracy of the MPC's QP (aprmpc.control.condensed_qp.QPSettings fields); the other
 #: fields (exact speed-ups such as screening) keep the library's defaults and are recorded
 #: per run in settings.json ("controllers").
-QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "max_iter_after_failure": 50,
-              "failure_memory": 100,
+QP_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 0.0, "max_iter": 500, "max_iter_after_failure": 15,
+              "failure_memory": 100, "max_iter_soft": 50,
               "verbose": False}
 
 FAIR_PID_BANDWIDTH = 15.0  #: [rad/s], aprmpc.FairPID's default; see fair_pid_bandwidth_bound()

@@ -18,6 +18,7 @@ import numpy as np
 
 from .._validation import as_vector
 from ..control.controller import Controller
+from ..model.reference import ReferenceGrid
 from ..model.robot import KNOWN_ROBOTS, RobotModel
 from ..records.buffer import ChunkBuffer
 from ..records.format import EXTRA_PREFIX
@@ -150,7 +151,7 @@ def _closed_loop(controller: Controller, plant: Plant, N: int, t0: float, x0: np
     robot = controller.robot
     Ts = controller.Ts
     n, nx = robot.nq, robot.nx
-    ref = controller.reference
+    ref = ReferenceGrid(controller.reference, t0, Ts)
     f64 = np.float64
     for name, shape, dtype in (
             ("t", (), f64), ("x", (nx,), f64), ("x_true", (nx,), f64), ("u", (n,), f64),
@@ -171,12 +172,12 @@ def _closed_loop(controller: Controller, plant: Plant, N: int, t0: float, x0: np
     status, k, error = "complete", 0, None
     try:
         for k in range(N):
-            t = t0 + Ts * k
+            t = ref.time(k)  # t0 + Ts k
             i = buffer.n
             x_true = plant.x.copy()
             tau = controller.step(t, x)
             info = controller.info
-            q_r, v_r, a_r = ref(t)
+            q_r, v_r, a_r = ref(k)
             a["t"][i] = t
             a["x"][i], a["x_true"][i], a["u"][i] = x, x_true, tau
             a["u_demand"][i] = tau if info.demand is None else info.demand
