@@ -33,6 +33,7 @@ from .model.reference import (
     MultiSine,
     PaperReference,
     Reference,
+    ReferenceGrid,
     as_reference,
     default_reference,
 )
@@ -75,6 +76,7 @@ __all__ = [
     "RecordError",
     "RecordWriter",
     "Reference",
+    "ReferenceGrid",
     "RobotFileError",
     "RobotModel",
     "RobotNotFound",

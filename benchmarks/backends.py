@@ -16,7 +16,13 @@ better of the two medians per backend is kept. It prints and writes
 * the log-log slope in Np (5 … 40) of the cpp step's condensing + QP update (the target) and
   of the whole step (reported: the dense ProxQP solve grows as (Np·nu)^2–3);
 * the targets of issue 12: three-link Np = 10 median ≤ 60 µs, Panda Np = 10 median ≤ 200 µs
-  and p99 ≤ 2× its median, Panda Np = 40 under 2 ms, slope ≤ 1.1.
+  and p99 ≤ 2× its median, Panda Np = 40 under 2 ms, slope ≤ 1.1;
+* a third run per configuration, "prepared": the cpp step with ``ctrl.prepare()`` after each
+  plant step (as ``aprmpc.run`` does: the real-time iteration's preparation phase, which
+  computes the next window's model rows and condensed matrices before its measurement).
+  Its step median is the latency from measurement to torque; "cycle" is the median of that
+  step plus the preparation before it (the work per sample, to compare with peers). Its
+  torques must equal the unprepared cpp step's exactly.
 
 Scenario ``peer_task`` by default (the peer comparison's task). Timings on a shared machine
 move by up to 2× between runs: the ratios of one run are what to read.
@@ -31,6 +37,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +46,11 @@ ROOT = Path(__file__).resolve().parent.parent
 WARMUP = 50
 
 
-def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float) -> dict:
-    """One closed loop from rest at ``q_r(0)`` (as ``aprmpc.run``): the step's wall time
-    (``info.compute_time``) and its phases (``controller.timings``), per step."""
+def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float,
+             prepared: bool = False) -> dict:
+    """One closed loop from rest at ``q_r(0)``: the step's wall time (``info.compute_time``)
+    and its phases (``controller.timings``), per step. ``prepared``: ``ctrl.prepare()`` runs
+    after each plant step, as in ``aprmpc.run`` (its wall time is timed too)."""
     import aprmpc
 
     robot = aprmpc.load_robot(arm)
@@ -53,6 +62,7 @@ def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float) ->
     ctrl.reset(0.0)
     u = np.zeros((steps, n))
     wall = np.zeros(steps)
+    prep = np.zeros(steps)
     phases = np.zeros((steps, len(ctrl.PHASES)))
     err = np.zeros((steps, n))
     for k in range(steps):
@@ -62,26 +72,39 @@ def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float) ->
         phases[k] = ctrl.timings
         err[k] = plant.x[:n] - ref(t)[0]
         x = plant.step(u[k], 0.01)
+        if prepared:
+            c0 = time.perf_counter()
+            ctrl.prepare()
+            prep[k] = time.perf_counter() - c0
     us = 1e6 * wall[WARMUP:]
     ph = 1e6 * np.median(phases[WARMUP:], axis=0)
+    cycle = us + 1e6 * prep[WARMUP - 1:-1]  # this step and the preparation before it
     return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
+            "prepare_median": float(np.median(1e6 * prep[WARMUP:])),
+            "cycle_median": float(np.median(cycle)),
             "phases_us": dict(zip(ctrl.PHASES, map(float, ph), strict=True)), "u": u,
             "rmse_tail": float(np.sqrt(np.mean(err[steps // 2:] ** 2))),
             "used_cpp": getattr(ctrl, "_hotpath", None) is not None}
 
 
 def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
-    runs = {"python": [], "cpp": []}
-    for backend in ("python", "cpp", "python", "cpp"):
-        runs[backend].append(run_once(arm, Np, backend, scenario, duration))
+    runs = {"python": [], "cpp": [], "prepared": []}
+    for backend in ("python", "cpp", "prepared", "python", "cpp", "prepared"):
+        runs[backend].append(run_once(arm, Np, "cpp" if backend == "prepared" else backend,
+                                      scenario, duration, prepared=backend == "prepared"))
     best = {b: min(r, key=lambda x: x["median"]) for b, r in runs.items()}
     u_py, u_cpp = runs["python"][0]["u"], runs["cpp"][0]["u"]
+    pr = best["prepared"]
     scale = float(np.max(np.abs(u_py))) + 1e-12
     row = {"arm": arm, "Np": Np, "scenario": scenario,
            "python_median_us": best["python"]["median"], "python_p99_us": best["python"]["p99"],
            "cpp_median_us": best["cpp"]["median"], "cpp_p99_us": best["cpp"]["p99"],
            "python_phases_us": best["python"]["phases_us"],
            "cpp_phases_us": best["cpp"]["phases_us"],
+           "prepared_median_us": pr["median"], "prepared_p99_us": pr["p99"],
+           "prepare_median_us": pr["prepare_median"], "cycle_median_us": pr["cycle_median"],
+           "prepared_phases_us": pr["phases_us"],
+           "prepared_torques_equal": bool(np.array_equal(runs["prepared"][0]["u"], u_cpp)),
            "speedup": best["python"]["median"] / best["cpp"]["median"],
            "max_rel_torque_difference": float(np.max(np.abs(u_py - u_cpp))) / scale,
            "rmse_tail_python": runs["python"][0]["rmse_tail"],
@@ -89,7 +112,8 @@ def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
            "cpp_used": all(r["used_cpp"] for r in runs["cpp"])}
     print(f"{arm:>10} Np={Np:>2}: python {row['python_median_us']:8.1f} µs "
           f"(p99 {row['python_p99_us']:7.1f})  cpp {row['cpp_median_us']:7.1f} µs "
-          f"(p99 {row['cpp_p99_us']:7.1f})  ×{row['speedup']:4.1f}  "
+          f"(p99 {row['cpp_p99_us']:7.1f})  ×{row['speedup']:4.1f}  prepared "
+          f"{pr['median']:6.1f} + {pr['prepare_median']:5.1f} µs  "
           f"max |Δu|/|u| {row['max_rel_torque_difference']:.1e}", flush=True)
     return row
 
@@ -104,9 +128,14 @@ def slope(rows: list[dict], arm: str, key=lambda r: r["cpp_median_us"]) -> float
 
 
 def _update(r: dict) -> float:
-    """Condensing + QP update [µs] of the cpp step (the phases 'model' and 'qp_update':
-    the new row, condensing, bounds)."""
+    """Condensing + QP update [µs] of the cpp step (phase 'qp_update': condensing, bounds,
+    the terminal rows and the warm start)."""
     return r["cpp_phases_us"]["qp_update"]
+
+
+def _update_prepared(r: dict) -> float:
+    """The same phase of the prepared step: what needs the measurement (E_free, g, bounds)."""
+    return r["prepared_phases_us"]["qp_update"]
 
 
 def targets(rows: list[dict], arms: list[str]) -> list[dict]:
@@ -119,6 +148,8 @@ def targets(rows: list[dict], arms: list[str]) -> list[dict]:
         out.append(("three_link Np=10 cpp median <= 60 µs", r["cpp_median_us"], 60.0))
         out.append(("three_link Np=10 cpp median <= 1.5 x its ProxQP solve phase",
                     r["cpp_median_us"] / r["cpp_phases_us"]["qp_solve"], 1.5))
+        out.append(("three_link Np=10 prepared step (latency) <= 1.5 x its ProxQP solve phase",
+                    r["prepared_median_us"] / r["prepared_phases_us"]["qp_solve"], 1.5))
     r = find("panda", 10)
     if r:
         out.append(("panda Np=10 cpp median <= 200 µs", r["cpp_median_us"], 200.0))
@@ -132,12 +163,21 @@ def targets(rows: list[dict], arms: list[str]) -> list[dict]:
         if s is not None:
             out.append((f"{arm} cpp condensing + QP update log-log slope in Np <= 1.1", s,
                         1.1))
+        s = slope(rows, arm, _update_prepared)
+        if s is not None:
+            out.append((f"{arm} prepared step's condensing + QP update (after the measurement) "
+                        "log-log slope in Np <= 1.1", s, 1.1))
+        s = slope(rows, arm, lambda r: r["prepare_median_us"])
+        if s is not None:
+            print(f"      {arm}: prepare() log-log slope in Np {s:.2f}")
     for arm in arms:  # reported, not a target: the dense solve is O((Np nu)^3)
         s = slope(rows, arm)
         if s is not None:
             print(f"      {arm}: whole cpp step log-log slope in Np {s:.2f}")
     out.append(("records equal to 1e-9 of the torque scale",
                 max(r["max_rel_torque_difference"] for r in rows), 1e-9))
+    out.append(("prepared torques differing from the unprepared cpp step's (configurations)",
+                sum(not r["prepared_torques_equal"] for r in rows), 0))
     return [{"target": n, "value": v, "limit": lim, "ok": bool(v <= lim)} for n, v, lim in out]
 
 
@@ -157,8 +197,9 @@ def _markdown(rows: list[dict], tg: list[dict], args) -> str:
         "better median kept. Times in µs.",
         "",
         "| arm | Np | python median | p99 | cpp median | p99 | speed-up | cpp row + estimator "
-        "| cpp condensing + update | cpp solve | max abs(Δu) / max abs(u) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| cpp condensing + update | cpp solve | max abs(Δu) / max abs(u) | prepared step "
+        "| its condensing + update | prepare() | cycle |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ph = r["cpp_phases_us"]
@@ -166,7 +207,9 @@ def _markdown(rows: list[dict], tg: list[dict], args) -> str:
             f"| {r['arm']} | {r['Np']} | {r['python_median_us']:.0f} | {r['python_p99_us']:.0f} "
             f"| **{r['cpp_median_us']:.0f}** | {r['cpp_p99_us']:.0f} | {r['speedup']:.1f}× "
             f"| {ph['estimator'] + ph['model']:.1f} | {ph['qp_update']:.1f} "
-            f"| {ph['qp_solve']:.1f} | {r['max_rel_torque_difference']:.1e} |")
+            f"| {ph['qp_solve']:.1f} | {r['max_rel_torque_difference']:.1e} "
+            f"| **{r['prepared_median_us']:.0f}** | {r['prepared_phases_us']['qp_update']:.1f} "
+            f"| {r['prepare_median_us']:.1f} | {r['cycle_median_us']:.0f} |")
     lines += ["", "| target (issue 12) | value | limit | |", "|---|---|---|---|"]
     for t in tg:
         lines.append(f"| {t['target']} | {t['value']:.3g} | {t['limit']:.3g} "

@@ -141,6 +141,12 @@ def evaluate(record, duration: float, tail_s: float = TAIL) -> dict:
     if len(t) < WARMUP + 2:
         return out
     st = np.asarray(record.step_time[WARMUP:]) * 1e6
+    prep = record.extras.get("prepare_time")
+    if prep is not None:  # the work per sample: this step and the preparation before it
+        latency = st
+        st = latency + np.asarray(prep[WARMUP - 1:-1]) * 1e6
+        out["latency_us"] = {"median": float(np.median(latency)),
+                             "p99": float(np.percentile(latency, 99))}
     tail = (duration - tail_s - 1e-9, duration + 1.0)
     out.update({
         "step_us": {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)),

@@ -21,11 +21,15 @@ Condenser::Condenser(const CondenseSpec& spec) : s(spec) {
 }
 
 void Condenser::condense(const double* Ap, const double* Bp, const double* Dp, const double* e0) {
+  matrices(Ap, Bp);
+  vectors(Ap, Bp, Dp, e0);
+}
+
+void Condenser::matrices(const double* Ap, const double* Bp) {
   const int n = s.n, nx = s.nx, Np = s.Np, nr = s.nr;
   const long N = static_cast<long>(Np) * n, ldc = N;
   const long sA = static_cast<long>(nx) * nx, sB = static_cast<long>(nx) * n;
   double* Cp = C.data();
-  double* Ep = E.data();
   auto Gi = [&](int i) { return Cp + static_cast<long>(i) * nr * ldc; };  // stage i's rows
   auto put_B = [&](int i) {  // G_{ii} = B_i
     const double* b = Bp + i * sB;
@@ -33,33 +37,24 @@ void Condenser::condense(const double* Ap, const double* Bp, const double* Dp, c
     for (int r = 0; r < nx; ++r)
       for (int c = 0; c < n; ++c) g[r * ldc + c] = b[r * n + c];
   };
-  // G and E_free, forward: G_i = A_i G_{i-1} (+ column B_i), E_i = A_i E_{i-1} + D_i
+  // G, forward: G_i = A_i G_{i-1} (+ column B_i)
   put_B(0);
-  gemv_n(nx, nx, Ap, nx, e0, Ep);
-  for (int r = 0; r < nx; ++r) Ep[r] += Dp[r];
   for (int i = 1; i < Np; ++i) {
     gemm_nn(nx, nx, i * n, Ap + i * sA, nx, Gi(i - 1), ldc, Gi(i), ldc);
     put_B(i);
-    double* e = Ep + static_cast<long>(i) * nx;
-    gemv_n(nx, nx, Ap + i * sA, nx, e - nx, e);
-    for (int r = 0; r < nx; ++r) e[r] += Dp[i * nx + r];
   }
-  // braking rows v + c q of every stage (only the nonzero columns), and E_rows
-  double* Er = Erows.data();
-  for (int i = 0; i < Np; ++i) {
-    const double* e = Ep + static_cast<long>(i) * nx;
-    double* er = Er + static_cast<long>(i) * nr;
-    for (int r = 0; r < nx; ++r) er[r] = e[r];
-    if (!s.braking) continue;
-    const int cols = (i + 1) * n;
-    double* g = Gi(i);
-    for (int r = 0; r < n; ++r) {
-      const double c = s.brake_c[r];
-      const double* gq = g + r * ldc;
-      const double* gv = g + (n + r) * ldc;
-      double* gb = g + (nx + r) * ldc;
-      for (int j = 0; j < cols; ++j) gb[j] = c * gq[j] + gv[j];
-      er[nx + r] = c * e[r] + e[n + r];
+  // braking rows v + c q of every stage (only the nonzero columns)
+  if (s.braking) {
+    for (int i = 0; i < Np; ++i) {
+      const int cols = (i + 1) * n;
+      double* g = Gi(i);
+      for (int r = 0; r < n; ++r) {
+        const double c = s.brake_c[r];
+        const double* gq = g + r * ldc;
+        const double* gv = g + (n + r) * ldc;
+        double* gb = g + (nx + r) * ldc;
+        for (int j = 0; j < cols; ++j) gb[j] = c * gq[j] + gv[j];
+      }
     }
   }
   // terminal rows C_f = V^-1 G_{Np-1}
@@ -79,25 +74,18 @@ void Condenser::condense(const double* Ap, const double* Bp, const double* Dp, c
     }
   }
   // backward: W_j = Q_j G_j + A_{j+1}' W_{j+1} (the columns k <= j suffice), then
-  // H_{jk} = B_j' W_j[:, k] (k <= j); l_j = Q_j E_j + A_{j+1}' l_{j+1}, g_j = B_j' l_j
-  double* lam = lam_.data();
+  // H_{jk} = B_j' W_j[:, k] (k <= j)
   double* Hp = H.data();
   double* W = Wa_.data();
   double* Wn = Wb_.data();
   for (int j = Np - 1; j >= 0; --j) {
     const int cols = (j + 1) * n;
     const double* Gj = Gi(j);
-    double* l = lam + static_cast<long>(j) * nx;
-    const double* e = Ep + static_cast<long>(j) * nx;
-    if (j == Np - 1) {  // W_{Np-1} = Q_{Np-1} G_{Np-1}, l_{Np-1} = Q_{Np-1} E_{Np-1}
-      for (int r = 0; r < nx; ++r) {
+    if (j == Np - 1) {  // W_{Np-1} = Q_{Np-1} G_{Np-1}
+      for (int r = 0; r < nx; ++r)
         for (int c = 0; c < cols; ++c) Wn[r * N + c] = 0.0;
-        l[r] = 0.0;
-      }
-    } else {  // A_{j+1}' W_{j+1}, A_{j+1}' l_{j+1}
-      const double* A1 = Ap + (j + 1) * sA;
-      gemm_tn(nx, nx, cols, A1, nx, W, N, Wn, N);
-      gemv_t(nx, nx, A1, nx, l + nx, l);
+    } else {  // A_{j+1}' W_{j+1}
+      gemm_tn(nx, nx, cols, Ap + (j + 1) * sA, nx, W, N, Wn, N);
     }
     if (qdiag_[j]) {
       const double* q = qd_[j].data();
@@ -106,17 +94,13 @@ void Condenser::condense(const double* Ap, const double* Bp, const double* Dp, c
         const double* g = Gj + r * ldc;
         double* w = Wn + r * N;
         for (int c = 0; c < cols; ++c) w[c] += qr * g[c];
-        l[r] += qr * e[r];
       }
     } else {
       gemm_nn(nx, nx, cols, s.Qs[j].data(), nx, Gj, ldc, Wn, N, true);
-      gemv_n(nx, nx, s.Qs[j].data(), nx, e, l, true);
     }
-    const double* Bj = Bp + j * sB;
-    gemm_tn(n, nx, cols, Bj, n, Wn, N, Hp + static_cast<long>(j) * n * N, N);
+    gemm_tn(n, nx, cols, Bp + j * sB, n, Wn, N, Hp + static_cast<long>(j) * n * N, N);
     for (int r = 0; r < n; ++r)
       for (int c = 0; c < n; ++c) Hp[(j * n + r) * N + j * n + c] += s.Rs(r, c);
-    gemv_t(n, nx, Bj, n, l, g.data() + j * n);
     std::swap(W, Wn);
   }
   // the diagonal blocks symmetrised, the upper triangle by symmetry
@@ -127,6 +111,47 @@ void Condenser::condense(const double* Ap, const double* Bp, const double* Dp, c
       Hp[a * N + b] = Hp[b * N + a] = v;
     }
     for (long b = (ja + 1) * n; b < N; ++b) Hp[a * N + b] = Hp[b * N + a];
+  }
+}
+
+void Condenser::vectors(const double* Ap, const double* Bp, const double* Dp, const double* e0) {
+  const int n = s.n, nx = s.nx, Np = s.Np, nr = s.nr;
+  const long sA = static_cast<long>(nx) * nx, sB = static_cast<long>(nx) * n;
+  double* Ep = E.data();
+  // E_free, forward: E_i = A_i E_{i-1} + D_i
+  gemv_n(nx, nx, Ap, nx, e0, Ep);
+  for (int r = 0; r < nx; ++r) Ep[r] += Dp[r];
+  for (int i = 1; i < Np; ++i) {
+    double* e = Ep + static_cast<long>(i) * nx;
+    gemv_n(nx, nx, Ap + i * sA, nx, e - nx, e);
+    for (int r = 0; r < nx; ++r) e[r] += Dp[i * nx + r];
+  }
+  // row_map E_free per stage (the braking rows v + c q)
+  double* Er = Erows.data();
+  for (int i = 0; i < Np; ++i) {
+    const double* e = Ep + static_cast<long>(i) * nx;
+    double* er = Er + static_cast<long>(i) * nr;
+    for (int r = 0; r < nx; ++r) er[r] = e[r];
+    if (!s.braking) continue;
+    for (int r = 0; r < n; ++r) er[nx + r] = s.brake_c[r] * e[r] + e[n + r];
+  }
+  // backward: l_j = Q_j E_j + A_{j+1}' l_{j+1}, g_j = B_j' l_j
+  double* lam = lam_.data();
+  for (int j = Np - 1; j >= 0; --j) {
+    double* l = lam + static_cast<long>(j) * nx;
+    const double* e = Ep + static_cast<long>(j) * nx;
+    if (j == Np - 1) {
+      for (int r = 0; r < nx; ++r) l[r] = 0.0;
+    } else {
+      gemv_t(nx, nx, Ap + (j + 1) * sA, nx, l + nx, l);
+    }
+    if (qdiag_[j]) {
+      const double* q = qd_[j].data();
+      for (int r = 0; r < nx; ++r) l[r] += q[r] * e[r];
+    } else {
+      gemv_n(nx, nx, s.Qs[j].data(), nx, e, l, true);
+    }
+    gemv_t(n, nx, Bp + j * sB, n, l, g.data() + j * n);
   }
 }
 

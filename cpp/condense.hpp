@@ -29,6 +29,10 @@ class Condenser {
   CondenseSpec s;
   // A, B, D: the Np consecutive table rows (row-major blocks), e0 (nx)
   void condense(const double* A, const double* B, const double* D, const double* e0);
+  // the two halves of condense: what needs only the rows (G, C, H: O(Np^2), computable
+  // before the measurement) and what needs e0 (E_free, E_rows, g: O(Np))
+  void matrices(const double* A, const double* B);
+  void vectors(const double* A, const double* B, const double* D, const double* e0);
   // C = [C_rows; C_term]: (Np nr + nx) x (Np n); stage i's rows i nr .. i nr + nx - 1 are G_i
   RowMat C;
   RowMat H;     // (Np n) x (Np n)

@@ -445,6 +445,16 @@ nb::object Hotpath::step(nb::handle t, nb::handle x) {
   return tau;
 }
 
+void Hotpath::prepare() {
+  if (k_prev_ < 0 || capture) return;
+  const long k = k_prev_ + 1;
+  read_table_scalars();
+  ensure(k);
+  const long r0 = k - base_;
+  cond_->matrices(tab_.A.data() + r0 * nx_ * nx_, tab_.B.data() + r0 * nx_ * n_);
+  prepared_k_ = k;
+}
+
 nb::object Hotpath::core(double t, nb::handle x) {
   if (!read_vector(x.ptr(), nx_, xbuf_.data()))
     throw nb::type_error("x must be a float64 vector of shape (nx,)");
@@ -495,7 +505,7 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   }
   const auto c1 = clk::now();
   // 2. model along the reference
-  ensure(k);
+  const long fresh = ensure(k);
   const long r0 = k - base_;
   r0_ = r0;
   feedforward(r0);
@@ -505,8 +515,13 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   const double* B0 = tab_.B.data() + r0 * nx * n;
   const double* D0 = tab_.D.data() + r0 * nx;
   const auto c2 = clk::now();
-  // 3. QP data
-  cond_->condense(A0, B0, D0, e0_.data());
+  // 3. QP data (the matrices prepared for this window unless rows of it were recomputed)
+  if (prepared_k_ == k && fresh == 0) {
+    cond_->vectors(A0, B0, D0, e0_.data());
+    ++prepared_steps;
+  } else
+    cond_->condense(A0, B0, D0, e0_.data());
+  prepared_k_ = -1;
   bounds(r0);
   bool enforce = terminal_ && terminal_next_ && tab_.term_ok.data()[r0 + Np];
   if (enforce && inertial_ && has_bias_) {  // _bias_in_budget

@@ -50,8 +50,15 @@ class Hotpath {
   nb::object step(nb::handle t, nb::handle x);
   // RobustAdaptiveMPC._step on a validated state
   nb::object core(double t, nb::handle x);
-  // ModelTable rows k .. k + Np (ensure), and one row (for the tests)
-  void ensure(long k);
+  // the preparation of the next step (the real-time iteration's preparation phase): the
+  // model rows of the next window and its condensed matrices (G, C, H), which need no
+  // measurement; the next step then condenses only what needs e0 (E_free, g), unless the
+  // estimate's refresh recomputed rows of the window (then it condenses in full). The
+  // values are the same either way. No-op before the first step and in capture mode.
+  void prepare();
+  // ModelTable rows k .. k + Np (ensure; returns how many rows it computed), and one row
+  // (for the tests)
+  long ensure(long k);
   void compute_row(long m);
   void compute_row_py(long m);  // compute_row after reading the table's scalars
   void estimator_update(nb::handle x0, nb::handle x1, nb::handle tau);
@@ -60,6 +67,7 @@ class Hotpath {
   bool capture = false;
   std::vector<QPCall> calls;
   double solver_ns = 0.0;  // ProxQP time (init/update + solve) of the last step
+  long prepared_steps = 0;  // steps that used the matrices prepare() condensed
   nb::dict views();        // numpy views of the condensed QP (H, g, C, E_free, ...)
   // the smallest wall time [ns] of one call of a piece of the step, over `reps` calls on the
   // data of the last step (for profiling: the pieces run on their own)
@@ -100,6 +108,7 @@ class Hotpath {
   std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
+  long prepared_k_ = -1;  // the window whose matrices cond_ holds (prepare), -1: none
   int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
   void set_iteration_limit(int k);

@@ -100,25 +100,34 @@ HP_CLONES void tube_input_sums(int L, int n, const double* alpha, const double* 
                                const double* K, long ldk, const double* a_bar, int Np,
                                double* out) {
   // out (Np + 1 rows used of (Np + 2) x n): row i + 1 = sum_{l <= i} |alpha_l K_q + beta_l K_v| a
-  // for i < min(Np, L), later rows the full sum (TubeTerms.input_terms without its tail)
-  double csum[64];
-  for (int u = 0; u < n; ++u) csum[u] = 0.0;
+  // for i < min(Np, L), later rows the full sum (TubeTerms.input_terms without its tail).
+  // The first min(Np, L) terms one by one (their partial sums are rows), the rest (L ~ 100)
+  // summed four terms per vector.
   const int m = Np < L ? Np : L;
-  for (int l = 0; l < L; ++l) {
-    const double al = alpha[l], be = beta[l];
-    for (int u = 0; u < n; ++u) {
-      const double* kq = K + u * ldk;
-      const double* kv = kq + n;
+  for (int u = 0; u < n; ++u) {
+    const double* kq = K + u * ldk;
+    const double* kv = kq + n;
+    double csum = 0.0;
+    for (int l = 0; l < m; ++l) {
       double t = 0.0;
-      for (int w = 0; w < n; ++w) t += std::abs(kq[w] * al + kv[w] * be) * a_bar[w];
-      csum[u] += t;
+      for (int w = 0; w < n; ++w) t += std::abs(kq[w] * alpha[l] + kv[w] * beta[l]) * a_bar[w];
+      csum += t;
+      out[(l + 1) * n + u] = csum;
     }
-    if (l < m)
-      for (int u = 0; u < n; ++u) out[(l + 1) * n + u] = csum[u];
+    v4 acc = {0.0, 0.0, 0.0, 0.0};
+    const int l4 = m + ((L - m) / 4) * 4;
+    double rest = 0.0;
+    for (int w = 0; w < n; ++w) {
+      const double cq = kq[w], cv = kv[w], aw = a_bar[w];
+      for (int l = m; l < l4; l += 4) {
+        const v4 x = ld4(alpha + l) * cq + ld4(beta + l) * cv;
+        acc += (x < 0.0 ? -x : x) * aw;
+      }
+      for (int l = l4; l < L; ++l) rest += std::abs(cq * alpha[l] + cv * beta[l]) * aw;
+    }
+    csum += ((acc[0] + acc[1]) + (acc[2] + acc[3])) + rest;
+    for (int j = m + 1; j < Np + 2; ++j) out[j * n + u] = csum;
   }
-  for (int j = m + 1; j < Np + 1; ++j)
-    for (int u = 0; u < n; ++u) out[j * n + u] = csum[u];
-  for (int u = 0; u < n; ++u) out[(Np + 1) * n + u] = csum[u];
 }
 
 HP_CLONES void gemv_n(int M, int K, const double* __restrict A, long lda,

@@ -258,6 +258,7 @@ NB_MODULE(_hotpath, m) {
       .def(nb::init<nb::dict>(), nb::arg("spec"))
       .def("step", &Hotpath::step, nb::arg("t"), nb::arg("x"))
       .def("core", &Hotpath::core, nb::arg("t"), nb::arg("x"))
+      .def("prepare", &Hotpath::prepare)
       .def("ensure", &Hotpath::ensure, nb::arg("k"))
       .def("compute_row", &Hotpath::compute_row_py, nb::arg("m"))
       .def("estimator_update", &Hotpath::estimator_update, nb::arg("x0"), nb::arg("x1"),
@@ -266,5 +267,6 @@ NB_MODULE(_hotpath, m) {
       .def("bench", &Hotpath::bench, nb::arg("what"), nb::arg("reps") = 200)
       .def("take_calls", &take_calls)
       .def_rw("capture", &Hotpath::capture)
-      .def_ro("solver_ns", &Hotpath::solver_ns);
+      .def_ro("solver_ns", &Hotpath::solver_ns)
+      .def_ro("prepared_steps", &Hotpath::prepared_steps);
 }

@@ -64,7 +64,7 @@ void Hotpath::set_end(long end) {
   }
 }
 
-void Hotpath::ensure(long k) {
+long Hotpath::ensure(long k) {
   // ModelTable.ensure: prepare (slide, sample the reference: Python, rarely) then the rows
   const long last = k + Np_;
   if (k < base_ || last + 2 + block_ - base_ > tab_.cap || last + 2 > ref_end_) {
@@ -75,12 +75,13 @@ void Hotpath::ensure(long k) {
   }
   const long first = std::max(end_, k);
   for (long m = first; m <= last; ++m) compute_row(m);
-  if (last + 1 > first) {
-    const long done = last + 1 - first;
+  const long done = last + 1 > first ? last + 1 - first : 0;
+  if (done) {
     const auto& N = py::names();
     py::set_long(table_.ptr(), N.computed, py::get_long(table_.ptr(), N.computed) + done);
   }
   set_end(std::max(end_, last + 1));
+  return done;
 }
 
 void Hotpath::compute_row_py(long m) {

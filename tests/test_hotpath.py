@@ -77,7 +77,8 @@ def _arm(arms, name):
 
 
 # ------------------------------------------------------------------------------ closed loop
-def _closed_loop(robot, backend, scenario, duration, reference=None, **settings):
+def _closed_loop(robot, backend, scenario, duration, reference=None, prepared=False,
+                 **settings):
     ref = reference or aprmpc.default_reference(robot)
     ctrl = aprmpc.APRMPC(robot, ref, TS, backend=backend, **settings)
     assert ctrl.backend == backend
@@ -91,6 +92,8 @@ def _closed_loop(robot, backend, scenario, duration, reference=None, **settings)
         info.append((i.qp_status, i.qp_iter, i.fallback, i.terminal, i.w_exit))
         logs.append(ctrl.log_fields())
         x = plant.step(tau, TS)
+        if prepared:
+            ctrl.prepare()
     return np.array(taus), info, logs, ctrl
 
 
@@ -153,6 +156,46 @@ def test_scenarios_horizons_and_estimators_step_the_same(ext, arms, name, scenar
     if scenario == "payload_pickup":
         # the estimate was written into the model and the horizon's rows recomputed
         assert cp.table.computed > round(duration / TS) + cp.Np
+
+
+@pytest.mark.parametrize(("name", "scenario", "duration", "settings"), [
+    ("three_link", "peer_task", 1.0, {}),
+    ("three_link", "payload_pickup", 3.5, {}),
+    ("ur5", "disturbed", 1.0, {"Np": 20}),
+    ("panda", "payload_pickup", 3.5, {}),
+    ("panda", "disturbed", 1.0, {"estimator": "bias"}),
+])
+@pytest.mark.parametrize("backend", ["python", "cpp"])
+def test_prepare_between_steps_changes_no_torque(ext, arms, backend, name, scenario, duration,
+                                                 settings):
+    """``Controller.prepare()`` between steps (the next window's rows and, compiled, its
+    condensed matrices, before its measurement) leaves every torque, status and iteration
+    of the compiled step bit for bit as without it. The compiled step used the prepared
+    matrices at most steps, and condensed in full where the inertial estimate's refresh
+    recomputed rows of the window (payload pick-up): stale matrices there would change the
+    torques. The Python step's only preparation is its rows; two of its runs in one process
+    agree to ~1e-11 of the torque scale, not bit for bit (a second run without preparation
+    differs as much), so it is held to the backends' RTOL."""
+    robot = _arm(arms, name)
+    t0, i0, _, c0 = _closed_loop(robot, backend, scenario, duration, **settings)
+    t1, i1, _, c1 = _closed_loop(robot, backend, scenario, duration, prepared=True, **settings)
+    if backend == "cpp":
+        assert np.array_equal(t0, t1)
+        assert i0 == i1
+    else:
+        scale = np.maximum(1.0, np.abs(t0).max(axis=1))
+        assert float(np.max(np.abs(t0 - t1).max(axis=1) / scale)) <= RTOL
+        assert [s for s, *_ in i0] == [s for s, *_ in i1]
+    # the same rows, plus those the preparation after the last step computed
+    assert c0.table.computed <= c1.table.computed <= c0.table.computed + c1.Np + 1
+    if backend == "cpp":
+        steps = round(duration / TS)
+        used = c1._hotpath.prepared_steps
+        assert c0._hotpath.prepared_steps == 0
+        assert 0.8 * steps <= used <= steps - 1, used  # not the first step
+        if scenario == "payload_pickup":
+            assert c1.table.computed > steps + c1.Np  # refreshes happened ...
+            assert used < steps - 1  # ... and those steps condensed in full
 
 
 def test_state_constraints_active_step_the_same(ext, arms):

@@ -266,6 +266,24 @@ def test_estimator_state_is_recorded_for_the_adaptive_mpc_only(three_link):
     assert ctc.extras == {}
 
 
+@pytest.mark.parametrize("backend", ["python", "cpp"])
+def test_the_preparation_between_steps_is_timed_in_the_record(three_link, backend):
+    """run() calls controller.prepare() after every plant step and records its wall time
+    (extras "prepare_time" [s]); the compiled step then uses the prepared matrices at every
+    step but the first. Controllers without a preparation record none (see above)."""
+    from aprmpc.control import hotpath
+
+    if backend == "cpp" and not hotpath.available():
+        pytest.skip("aprmpc._hotpath is not built")
+    ref = aprmpc.default_reference(three_link)
+    ctrl = aprmpc.APRMPC(three_link, ref, TS, backend=backend)
+    rec = run(ctrl, aprmpc.Plant(three_link), 1.0)
+    prep = rec.extras["prepare_time"]
+    assert prep.shape == (len(rec),) and np.all(np.isfinite(prep)) and np.all(prep > 0)
+    if backend == "cpp":
+        assert ctrl._hotpath.prepared_steps == len(rec) - 1
+
+
 def test_predictions_are_recorded_on_request(three_link):
     """run(record_predictions=True) stores the MPC's (Np, nx) predicted trajectory per step."""
     ctrl, rec = closed_loop(three_link, "aprmpc")

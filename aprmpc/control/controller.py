@@ -186,6 +186,15 @@ class Controller(ABC):
         if self.timing is not None:
             self.timing.reset()
 
+    def prepare(self) -> None:
+        """Work for the next step that needs no measurement, to call between steps (while
+        the actuators hold the torque): the preparation phase of a real-time iteration,
+        which takes it out of the step's latency. ``step`` does whatever it left undone, so
+        calling it or not never changes a torque. A no-op here; the MPCs compute the next
+        window's model rows and, with the compiled step, its condensed matrices
+        (``aprmpc.run`` calls it after each sample and records its time)."""
+        return None  # a control law without a preparation phase
+
     def step(self, t: float, x: np.ndarray) -> np.ndarray:
         """Torque [N·m], shape (nv,), to hold over ``[t, t + Ts)`` given the measured
         state ``x = [q; v]``, shape (2 nv,). Always finite and within ``±tau_max``.

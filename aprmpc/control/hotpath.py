@@ -188,6 +188,7 @@ def attach(ctrl) -> None:
     hp = ext.Hotpath(spec(ctrl))
     ctrl._hotpath = hp
     ctrl._step = hp.core
+    ctrl.prepare = hp.prepare
     bind_step(ctrl)
     ctrl.backend = "cpp"
 
@@ -208,7 +209,7 @@ def bind_step(ctrl) -> None:
 
 def detach(ctrl) -> None:
     """Back to the Python step."""
-    for name in ("step", "_step"):
+    for name in ("step", "_step", "prepare"):
         ctrl.__dict__.pop(name, None)
     ctrl._hotpath = None
     ctrl.backend = "python"

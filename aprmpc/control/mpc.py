@@ -774,6 +774,12 @@ class RobustAdaptiveMPC(Controller):
                 f"(t0 = {self.t0}, Ts = {self.Ts}); call reset(t0) first")
         return k
 
+    def prepare(self) -> None:
+        """The next window's model rows (:meth:`Controller.prepare`); the compiled step
+        also condenses its matrices."""
+        if self._k_prev is not None:
+            self.table.ensure(self._k_prev + 1)
+
     def _step(self, t, x):
         s, n, nx, Np = self.cfg, self.nv, self.nx, self.Np
         info = self.info

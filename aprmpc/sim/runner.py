@@ -168,6 +168,9 @@ def _closed_loop(controller: Controller, plant: Plant, N: int, t0: float, x0: np
     predicts = record_predictions and hasattr(controller, "predicted_states")
     if predicts:
         buffer.declare("predicted", (controller.Np, nx), f64)
+    prepare = _preparation(controller)
+    if prepare is not None:
+        buffer.declare(EXTRA_PREFIX + PREPARE_FIELD, (), f64)
     a = buffer.arrays
     status, k, error = "complete", 0, None
     try:
@@ -194,6 +197,10 @@ def _closed_loop(controller: Controller, plant: Plant, N: int, t0: float, x0: np
             x = plant.step(tau, Ts)
             a["u_applied"][i] = plant.last_torque
             a["disturbance"][i] = plant.last_disturbance
+            if prepare is not None:  # the next step's preparation, while the plant ran
+                c0 = time.perf_counter()
+                prepare()
+                a[EXTRA_PREFIX + PREPARE_FIELD][i] = time.perf_counter() - c0
             buffer.commit()
         k = N
     except Exception as exc:  # keep what was recorded
@@ -206,6 +213,17 @@ def _closed_loop(controller: Controller, plant: Plant, N: int, t0: float, x0: np
         logger.warning("closed loop %s", status)
     buffer.flush()
     return status, error
+
+
+PREPARE_FIELD = "prepare_time"  #: extras field: wall time of controller.prepare() [s]
+
+
+def _preparation(controller) -> Callable[[], None] | None:
+    """``controller.prepare`` unless it is the base class's no-op."""
+    prepare = getattr(controller, "prepare", None)
+    if prepare is None or getattr(prepare, "__func__", None) is Controller.prepare:
+        return None
+    return prepare
 
 
 def _log(values: dict, extras: dict | None, buffer: ChunkBuffer, i: int) -> dict:
