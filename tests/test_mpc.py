@@ -369,3 +369,18 @@ def test_slow_start_up_solves_keep_the_full_iteration_limit():
 def test_qp_settings_name_a_bad_field(field, value):
     with pytest.raises(ValueError, match=f"QPSettings.{field}"):
         QPSettings(**{field: value})
+
+
+def test_qp_settings_may_be_given_as_a_table(three_link):
+    """``qp={...}`` (a campaign's or a script's plain table) becomes a QPSettings; an
+    unknown field or another type is refused naming ``qp``."""
+    ref = aprmpc.PaperReference()
+    ctrl = APRMPC(three_link, ref, 0.01, qp={"max_iter": 100, "failure_memory": 5})
+    assert isinstance(ctrl.cfg.qp, QPSettings) and ctrl.cfg.qp.max_iter == 100
+    assert ctrl.qp.settings.failure_memory == 5
+    with pytest.raises(ValueError, match=r"qp: unknown QPSettings field.*bogus"):
+        APRMPC(three_link, ref, 0.01, qp={"bogus": 1})
+    with pytest.raises(ValueError, match=r"QPSettings\.max_iter_soft"):
+        APRMPC(three_link, ref, 0.01, qp={"max_iter_soft": 0})
+    with pytest.raises(TypeError, match="qp must be a QPSettings"):
+        APRMPC(three_link, ref, 0.01, qp=5)

@@ -257,6 +257,16 @@ class MPCSettings:
         rw = np.asarray(self.r_weight, dtype=float)
         if not (np.all(np.isfinite(rw)) and np.all(rw > 0)):
             raise ValueError(f"r_weight must be > 0, got {self.r_weight}")
+        if isinstance(self.qp, dict):  # e.g. a campaign's TOML table
+            known = [f.name for f in dataclasses.fields(QPSettings)]
+            bad = sorted(set(self.qp) - set(known))
+            if bad:
+                raise ValueError(f"qp: unknown QPSettings field(s) {', '.join(bad)}; known: "
+                                 f"{', '.join(known)}")
+            self.qp = QPSettings(**self.qp)
+        elif self.qp is not None and not isinstance(self.qp, QPSettings):
+            raise TypeError("qp must be a QPSettings or a dict of its fields, got "
+                            f"{type(self.qp).__name__}")
 
 
 class RobustAdaptiveMPC(Controller):
