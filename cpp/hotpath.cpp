@@ -543,7 +543,8 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   solver_ns = 0.0;
   if (capture) calls.clear();
   int iters = 0, it = 0;
-  // CondensedQP.set_max_iter: the lower limit while the last step's first QP failed
+  // CondensedQP.set_max_iter: the lower limit while one of the last failure_memory steps'
+  // first QP failed (QPSettings.max_iter_after_failure)
   set_iteration_limit(troubled_ ? std::min(qpconf_.max_iter, qpconf_.max_iter_after_failure)
                                 : qpconf_.max_iter);
   bool ok = solve(&iters);
