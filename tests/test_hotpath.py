@@ -198,6 +198,18 @@ def test_prepare_between_steps_changes_no_torque(ext, arms, backend, name, scena
             assert used < steps - 1  # ... and those steps condensed in full
 
 
+@pytest.mark.parametrize("name", list(aprmpc.KNOWN_ROBOTS))
+def test_prepare_changes_no_torque_on_every_arm(ext, arms, name):
+    """The compiled step with ``prepare()`` between steps, on every named arm (disturbed
+    plant): the same torques and statuses bit for bit, prepared matrices used from the
+    second step on (unless a refresh recomputed rows)."""
+    robot = _arm(arms, name)
+    t0, i0, _, _ = _closed_loop(robot, "cpp", "disturbed", 1.0)
+    t1, i1, _, c1 = _closed_loop(robot, "cpp", "disturbed", 1.0, prepared=True)
+    assert np.array_equal(t0, t1) and i0 == i1
+    assert c1._hotpath.prepared_steps >= 0.9 * round(1.0 / TS)
+
+
 def test_state_constraints_active_step_the_same(ext, arms):
     """Joint 3's reference runs past its limit (2.6 rad against 2.4), unprojected: the
     screened QP's solution leaves state rows and the full QP is solved at many steps."""
