@@ -175,6 +175,7 @@ Hotpath::Hotpath(nb::dict d) {
   qpconf_.failure_memory = static_cast<int>(i64(d, "failure_memory"));
   qpconf_.max_iter_soft = static_cast<int>(i64(d, "max_iter_soft"));
   qpconf_.verbose = flag(d, "verbose");
+  qpconf_.unconstrained_first = flag(d, "unconstrained_first");
 
   // Python objects
   ctrl_ = nb::borrow(item(d, "controller"));
@@ -452,7 +453,15 @@ void Hotpath::prepare() {
   ensure(k);
   const long r0 = k - base_;
   cond_->matrices(tab_.A.data() + r0 * nx_ * nx_, tab_.B.data() + r0 * nx_ * n_);
+  h_factored_ = false;
+  if (qpconf_.unconstrained_first) factor_H();
   prepared_k_ = k;
+}
+
+void Hotpath::factor_H() {
+  llt_.compute(cond_->H);
+  llt_ok_ = llt_.info() == Eigen::Success;
+  h_factored_ = true;
 }
 
 nb::object Hotpath::core(double t, nb::handle x) {
@@ -519,8 +528,10 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   if (prepared_k_ == k && fresh == 0) {
     cond_->vectors(A0, B0, D0, e0_.data());
     ++prepared_steps;
-  } else
+  } else {
     cond_->condense(A0, B0, D0, e0_.data());
+    h_factored_ = false;
+  }
   prepared_k_ = -1;
   bounds(r0);
   bool enforce = terminal_ && terminal_next_ && tab_.term_ok.data()[r0 + Np];
@@ -729,15 +740,49 @@ bool Hotpath::run_qp(DenseQP& qp, int which, const double* C, const double* l, c
   return ok;
 }
 
-bool Hotpath::solve(int* iters) {
-  // CondensedQP.solve: the screened QP (last stage's rows, terminal rows, input box) first;
-  // its solution is kept when it satisfies every state row, else the full QP
+bool Hotpath::rows_inside() {
+  // every state row of the plan xsol_ within row_tol (CondensedQP.solve's test of the
+  // screened solution)
   const int nx = nx_, Np = Np_, nr = nr_, n = n_;
-  const long m = static_cast<long>(Np) * nr;
+  cond_->response(tab_A(), tab_B(), xsol_.data(), Z_);
+  for (int j = 0; j < Np; ++j) {
+    for (int i = 0; i < nr; ++i) {
+      const double zi = i < nx ? Z_(j, i) : brake_c_[i - nx] * Z_(j, i - nx) + Z_(j, i - n);
+      const long row = static_cast<long>(j) * nr + i;
+      if (!(zi >= lfull_[row] - row_tol_ && zi <= ufull_[row] + row_tol_)) return false;
+    }
+  }
+  return true;
+}
+
+bool Hotpath::unconstrained() {
+  // CondensedQP._unconstrained: x = -H^-1 g if it satisfies the box and the terminal rows
+  // exactly and every state row within row_tol
+  if (!h_factored_) factor_H();
+  if (!llt_ok_) return false;
+  xsol_ = -cond_->g;
+  llt_.solveInPlace(xsol_);
+  for (long i = 0; i < N_; ++i)
+    if (!(xsol_[i] >= lb_[i] && xsol_[i] <= ub_[i])) return false;
+  const long m = static_cast<long>(Np_) * nr_;
+  for (int i = 0; i < nx_; ++i) {
+    const double t = cond_->C.row(m + i).dot(xsol_);
+    if (!(t >= lfull_[m + i] && t <= ufull_[m + i])) return false;
+  }
+  return rows_inside();
+}
+
+bool Hotpath::solve(int* iters) {
+  // CondensedQP.solve: the unconstrained minimiser if it is feasible; else the screened QP
+  // (last stage's rows, terminal rows, input box) first, its solution kept when it
+  // satisfies every state row, else the full QP
+  const int nr = nr_;
+  const long m = static_cast<long>(Np_) * nr;
   const RowMat& C = cond_->C;
   const double* H = cond_->H.data();
   const double* g = cond_->g.data();
   *iters = 0;
+  if (qpconf_.unconstrained_first && unconstrained()) return true;
   int it = 0;
   if (screening_) {
     const long off = m - nr;
@@ -746,19 +791,7 @@ bool Hotpath::solve(int* iters) {
     *iters += it;
     if (ok) {
       xsol_ = CMapV(qp_red_->x(), N_);
-      cond_->response(tab_A(), tab_B(), xsol_.data(), Z_);
-      bool inside = true;
-      for (int j = 0; j < Np && inside; ++j) {
-        for (int i = 0; i < nr; ++i) {
-          const double zi = i < nx ? Z_(j, i) : brake_c_[i - nx] * Z_(j, i - nx) + Z_(j, i - n);
-          const long row = static_cast<long>(j) * nr + i;
-          if (!(zi >= lfull_[row] - row_tol_ && zi <= ufull_[row] + row_tol_)) {
-            inside = false;
-            break;
-          }
-        }
-      }
-      if (inside) return true;
+      if (rows_inside()) return true;
     }
   }
   const bool ok = run_qp(*qp_full_, 1, C.data(), lfull_.data(), ufull_.data(), lb_.data(),

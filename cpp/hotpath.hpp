@@ -108,6 +108,8 @@ class Hotpath {
   std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
+  Eigen::LLT<Eigen::MatrixXd> llt_;  // of cond_->H (QPSettings.unconstrained_first)
+  bool llt_ok_ = false, h_factored_ = false;
   long prepared_k_ = -1;  // the window whose matrices cond_ holds (prepare), -1: none
   int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
@@ -142,6 +144,9 @@ class Hotpath {
               const double* lb, const double* ub, const double* H, const double* g,
               const double* warm, int* iters);
   bool solve(int* iters);
+  bool unconstrained();  // the unconstrained minimiser into xsol_ if feasible
+  bool rows_inside();    // every state row of xsol_ within row_tol
+  void factor_H();       // llt_ of cond_->H
   bool solve_soft(int* iters);
   void fallback(long k);
   void mirror_estimator();

@@ -10,7 +10,7 @@ struct QPConf {
   double eps_abs = 1e-6, eps_rel = 0.0, eps_infeasible = 1e-9;
   int max_iter = 500, max_iter_in = 20, max_iter_after_failure = 15, failure_memory = 100,
       max_iter_soft = 50;
-  bool verbose = false;
+  bool verbose = false, unconstrained_first = true;
 };
 
 struct DenseQPImpl;

@@ -9,8 +9,9 @@ QP data the two return solutions that differ by up to ~2.4e-10 (objective-scaled
 ProxQP stops at ``eps_abs = 1e-6`` where its iterates still carry the rounding of each build.
 Closed loop, the torques of the two paths then differ by at most 3e-11 of the step's torque
 scale over every arm and scenario here (5e-9 N·m of a 500 N·m command at Np = 40), with the
-same QP status and iteration count at every step; the tests hold them to
-``|Δτ|∞ ≤ 1e-10 · max(1 N·m, |τ|∞)`` at every step.
+same QP status and iteration count at every step (the steps the unconstrained minimiser
+answers, most of them, are solved exactly on both and agree to round-off); the tests hold
+them to ``|Δτ|∞ ≤ 1e-10 · max(1 N·m, |τ|∞)`` at every step.
 
 The extension must be built: the first test fails without it unless ``APRMPC_ALLOW_NO_HOTPATH=1``
 (for a platform that cannot build it), which skips the tests that need it.
@@ -230,7 +231,8 @@ def test_forced_fallback_steps_the_same(ext, arms):
     """A QP that cannot converge (one iteration, eps 1e-15): every step falls back to the
     shifted plan / terminal law, on both backends alike."""
     cp, cc = _assert_same_run(_arm(arms, "three_link"), "disturbed", 1.0,
-                              qp=QPSettings(max_iter=1, eps_abs=1e-15))
+                              qp=QPSettings(max_iter=1, eps_abs=1e-15,
+                                              unconstrained_first=False))
     assert cc.fallbacks == cp.fallbacks == 100 and cc.info.qp_status == QP_FALLBACK
 
 

@@ -242,7 +242,8 @@ def test_every_failed_qp_falls_back_and_is_counted(three_link, ref):
     """With ProxQP limited to one iteration every QP (hard, relaxed and soft) fails: each
     step is a counted fallback (Theorem 2's candidate, then the terminal law) with finite,
     admissible torques that still track."""
-    ctrl = APRMPC(three_link, ref, qp=QPSettings(max_iter=1, eps_abs=1e-15))
+    ctrl = APRMPC(three_link, ref, qp=QPSettings(max_iter=1, eps_abs=1e-15,
+                                                 unconstrained_first=False))
     rec = run_plant(ctrl, duration=2.0)
     assert rec.meta["status"] == "complete"
     assert np.all(rec.qp_status == QP_FALLBACK) and np.all(rec.fallback)
@@ -351,15 +352,22 @@ def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
 
 
 def test_slow_start_up_solves_keep_the_full_iteration_limit():
-    """The SO-100's first QPs need up to ~430 iterations and solve: with the default limits
-    it starts without a fallback; one limit of 50 for every solve would fall back there."""
+    """The SO-100's first QPs need up to ~430 ProxQP iterations and solve (the unconstrained
+    shortcut off, so that ProxQP solves them): with the default limits it starts without a
+    fallback; one limit of 50 for every solve would fall back there. (With the shortcut
+    those solves take 0 iterations.)"""
     robot = aprmpc.load_robot("so100")
     ref = aprmpc.default_reference(robot)
     plant_cfg = aprmpc.make_scenario("nominal", robot).config
-    rec = aprmpc.run(APRMPC(robot, ref, 0.01), aprmpc.Plant(robot, plant_cfg), 1.0)
+
+    def run(**qp):
+        ctrl = APRMPC(robot, ref, 0.01, qp=QPSettings(**qp))
+        return aprmpc.run(ctrl, aprmpc.Plant(robot, plant_cfg), 1.0)
+
+    rec = run(unconstrained_first=False)
     assert int(rec.fallback.sum()) == 0 and rec.qp_iter.max() > 50
-    flat = APRMPC(robot, ref, 0.01, qp=QPSettings(max_iter=50))
-    assert int(aprmpc.run(flat, aprmpc.Plant(robot, plant_cfg), 1.0).fallback.sum()) > 0
+    assert int(run(unconstrained_first=False, max_iter=50).fallback.sum()) > 0
+    assert int(run().fallback.sum()) == 0
 
 
 @pytest.mark.parametrize("field, value", [("max_iter", 0), ("max_iter_after_failure", -1),

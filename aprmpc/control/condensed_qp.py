@@ -16,8 +16,10 @@ model ``e_{j+1} = A_j e_j + B_j δu_j + D_j`` give the stacked prediction
 
 with ``Q̄ = blkdiag(Q, …, Q, H)``, the tightened state bounds on the rows of ``G``, the
 terminal set's rows ``C_f = V^{-1} G_{Np}`` and the input bounds as ProxQP box
-constraints. The QP objects are built once; every step updates them in place and
-warm-starts from the shifted solution.
+constraints. A step first tries the unconstrained minimiser ``−H⁻¹ g`` (exact when it is
+feasible: ``QPSettings.unconstrained_first``); the ProxQP objects are built once, and
+every step that calls them updates them in place and warm-starts from the shifted
+solution.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import proxsuite
+from scipy.linalg import cho_solve
 
 _PROXQP = proxsuite.proxqp
 SOLVED = _PROXQP.PROXQP_SOLVED
@@ -65,6 +68,13 @@ class QPSettings:
     max_iter_in : int
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
+    unconstrained_first : bool
+        Before any ProxQP solve, factor ``H`` (Cholesky) and take the unconstrained
+        minimiser ``−H⁻¹ g`` when it satisfies the input box and the terminal rows exactly
+        and every state row within ``row_tol``: a convex QP's unconstrained minimiser that
+        is feasible is its solution (exact, where ProxQP stops at ``eps_abs``). On the
+        paper's arm the constraints are inactive at nearly every step of the documented
+        scenarios, and ProxQP's solve was most of the step.
     screening : bool
         Solve with only the last stage's rows first and keep that solution when it
         satisfies every state row (exact; see :meth:`CondensedQP.solve`).
@@ -87,6 +97,7 @@ class QPSettings:
     max_iter_soft: int = 50
     max_iter_in: int = 20
     verbose: bool = False
+    unconstrained_first: bool = True
     screening: bool = True
     row_tol: float = 1e-6
     soft_penalty: float = 1e6
@@ -148,6 +159,7 @@ class CondensedQP:
         self.screening = s.screening
         self.row_tol = s.row_tol
         self.used_full = False
+        self.used_unconstrained = False
         self.used_soft = False
         self.slack = 0.0
         self.x = np.zeros(n)
@@ -240,10 +252,18 @@ class CondensedQP:
         also the solution of the full QP, since a relaxation's optimum that is feasible
         for the original problem is optimal for it. Otherwise the full QP is solved.
 
+        With ``settings.unconstrained_first`` the unconstrained minimiser is tried before
+        either (:meth:`_unconstrained`; 0 iterations).
+
         Returns ``(ok, iterations)``; ``ok`` means solved with a finite solution.
-        :attr:`used_full` tells which QP gave the solution.
+        :attr:`used_unconstrained` and :attr:`used_full` tell what gave the solution.
         """
         nx, nr = self.nx, self.nr
+        self.used_unconstrained = False
+        if self.settings.unconstrained_first and self._unconstrained(l, u, lb, ub, lt, ut):
+            self.used_unconstrained = True
+            self.used_full = False
+            return True, 0
         if lt is None:
             lt = np.full(nx, -INF)
             ut = np.full(nx, INF)
@@ -269,6 +289,29 @@ class CondensedQP:
                            lb, ub, warm_x)
         self.used_full = True
         return ok, iters + it
+
+    def _unconstrained(self, l, u, lb, ub, lt, ut) -> bool:
+        """``x = −H⁻¹ g`` (Cholesky; H = GᵀQ̄G + R̄ is positive definite for R ≻ 0) kept in
+        :attr:`x` if it satisfies ``lb ≤ x ≤ ub`` and ``lt ≤ C_f x ≤ ut`` exactly and every
+        state row within ``row_tol`` (the screened solution's test); False otherwise
+        (also when the factorisation fails or ``x`` is not finite)."""
+        try:
+            L = np.linalg.cholesky(self.H)
+        except np.linalg.LinAlgError:
+            return False
+        x = -cho_solve((L, True), self.g, check_finite=False)
+        if not bool(((x >= lb) & (x <= ub)).all()):
+            return False
+        if lt is not None:
+            t = self.C_term @ x
+            if not bool(((t >= lt) & (t <= ut)).all()):
+                return False
+        rows = self.C_rows @ x
+        tol = self.row_tol
+        if not bool(((rows >= l - tol) & (rows <= u + tol)).all()):
+            return False
+        self.x = x
+        return True
 
     def _run(self, qp, which: int, C, l, u, lb, ub, warm_x) -> tuple[bool, int]:
         if not self._initialised[which]:

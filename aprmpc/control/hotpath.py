@@ -260,6 +260,7 @@ def spec(ctrl) -> dict:
         "max_iter_in": int(qs.max_iter_in), "verbose": bool(qs.verbose),
         "max_iter_after_failure": int(qs.max_iter_after_failure),
         "failure_memory": int(qs.failure_memory), "max_iter_soft": int(qs.max_iter_soft),
+        "unconstrained_first": bool(qs.unconstrained_first),
         # Python objects and the arrays written in place
         "controller": ctrl, "table": tab, "model": ctrl.model,
         "controller_step": Controller.step, "ndarray_type": np.ndarray,
