@@ -12,7 +12,9 @@ better of the two medians per backend is kept. It prints and writes
 * the largest torque difference between the two records, relative to the torque scale
   (the two paths compute the same numbers in the same order; ProxQP's tolerance is the
   bound that matters, 1e-9 relative here);
-* the median of each phase of the step (``controller.timings``, ``PHASES``) on both paths;
+* the median of each phase of the step (``controller.timings``, ``PHASES``) on both paths
+  (``qp_solve``: the unconstrained minimiser and its feasibility test, and ProxQP where that
+  fails) and the share of steps that did not call ProxQP (``QPSettings.unconstrained_first``);
 * the log-log slope in Np (5 … 40) of the cpp step's condensing + QP update (the target) and
   of the whole step (reported: the dense ProxQP solve grows as (Np·nu)^2–3);
 * the targets of issue 12: three-link Np = 10 median ≤ 60 µs, Panda Np = 10 median ≤ 200 µs
@@ -65,11 +67,13 @@ def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float,
     prep = np.zeros(steps)
     phases = np.zeros((steps, len(ctrl.PHASES)))
     err = np.zeros((steps, n))
+    iters = np.zeros(steps, dtype=int)
     for k in range(steps):
         t = k * 0.01
         u[k] = ctrl.step(t, x)
         wall[k] = ctrl.info.compute_time
         phases[k] = ctrl.timings
+        iters[k] = ctrl.info.qp_iter
         err[k] = plant.x[:n] - ref(t)[0]
         x = plant.step(u[k], 0.01)
         if prepared:
@@ -84,6 +88,7 @@ def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float,
             "cycle_median": float(np.median(cycle)),
             "phases_us": dict(zip(ctrl.PHASES, map(float, ph), strict=True)), "u": u,
             "rmse_tail": float(np.sqrt(np.mean(err[steps // 2:] ** 2))),
+            "proxqp_free_share": float(np.mean(iters[WARMUP:] == 0)),
             "used_cpp": getattr(ctrl, "_hotpath", None) is not None}
 
 
@@ -104,6 +109,7 @@ def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
            "prepared_median_us": pr["median"], "prepared_p99_us": pr["p99"],
            "prepare_median_us": pr["prepare_median"], "cycle_median_us": pr["cycle_median"],
            "prepared_phases_us": pr["phases_us"],
+           "proxqp_free_share": pr["proxqp_free_share"],
            "prepared_torques_equal": bool(np.array_equal(runs["prepared"][0]["u"], u_cpp)),
            "speedup": best["python"]["median"] / best["cpp"]["median"],
            "max_rel_torque_difference": float(np.max(np.abs(u_py - u_cpp))) / scale,
@@ -114,7 +120,8 @@ def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
           f"(p99 {row['python_p99_us']:7.1f})  cpp {row['cpp_median_us']:7.1f} µs "
           f"(p99 {row['cpp_p99_us']:7.1f})  ×{row['speedup']:4.1f}  prepared "
           f"{pr['median']:6.1f} + {pr['prepare_median']:5.1f} µs  "
-          f"max |Δu|/|u| {row['max_rel_torque_difference']:.1e}", flush=True)
+          f"max |Δu|/|u| {row['max_rel_torque_difference']:.1e}  without ProxQP "
+          f"{100 * pr['proxqp_free_share']:.0f} %", flush=True)
     return row
 
 
@@ -146,9 +153,11 @@ def targets(rows: list[dict], arms: list[str]) -> list[dict]:
     r = find("three_link", 10)
     if r:
         out.append(("three_link Np=10 cpp median <= 60 µs", r["cpp_median_us"], 60.0))
-        out.append(("three_link Np=10 cpp median <= 1.5 x its ProxQP solve phase",
+        # the solve phase: the unconstrained minimiser (with H's factorisation unless
+        # prepare() did it) and its test, ProxQP on the steps where that fails
+        out.append(("three_link Np=10 cpp median <= 1.5 x its solve phase",
                     r["cpp_median_us"] / r["cpp_phases_us"]["qp_solve"], 1.5))
-        out.append(("three_link Np=10 prepared step (latency) <= 1.5 x its ProxQP solve phase",
+        out.append(("three_link Np=10 prepared step (latency) <= 1.5 x its solve phase",
                     r["prepared_median_us"] / r["prepared_phases_us"]["qp_solve"], 1.5))
     r = find("panda", 10)
     if r:
@@ -198,8 +207,8 @@ def _markdown(rows: list[dict], tg: list[dict], args) -> str:
         "",
         "| arm | Np | python median | p99 | cpp median | p99 | speed-up | cpp row + estimator "
         "| cpp condensing + update | cpp solve | max abs(Δu) / max abs(u) | prepared step "
-        "| its condensing + update | prepare() | cycle |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| its condensing + update | prepare() | cycle | steps without ProxQP |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ph = r["cpp_phases_us"]
@@ -209,7 +218,8 @@ def _markdown(rows: list[dict], tg: list[dict], args) -> str:
             f"| {ph['estimator'] + ph['model']:.1f} | {ph['qp_update']:.1f} "
             f"| {ph['qp_solve']:.1f} | {r['max_rel_torque_difference']:.1e} "
             f"| **{r['prepared_median_us']:.0f}** | {r['prepared_phases_us']['qp_update']:.1f} "
-            f"| {r['prepare_median_us']:.1f} | {r['cycle_median_us']:.0f} |")
+            f"| {r['prepare_median_us']:.1f} | {r['cycle_median_us']:.0f} "
+            f"| {100 * r['proxqp_free_share']:.0f} % |")
     lines += ["", "| target (issue 12) | value | limit | |", "|---|---|---|---|"]
     for t in tg:
         lines.append(f"| {t['target']} | {t['value']:.3g} | {t['limit']:.3g} "

@@ -111,4 +111,46 @@ inline void lu_solve(int n, const double* lu, const int* piv, double* b, int m, 
   }
 }
 
+// Cholesky A = L L' of a small n x n row-major SPD matrix, L in the lower triangle, in
+// place. False when a pivot is not positive (or not finite).
+inline bool chol_factor(int n, double* a) {
+  for (int j = 0; j < n; ++j) {
+    double d = a[j * n + j];
+    for (int k = 0; k < j; ++k) d -= a[j * n + k] * a[j * n + k];
+    if (!(d > 0.0) || !std::isfinite(d)) return false;
+    d = std::sqrt(d);
+    a[j * n + j] = d;
+    for (int i = j + 1; i < n; ++i) {
+      double v = a[i * n + j];
+      for (int k = 0; k < j; ++k) v -= a[i * n + k] * a[j * n + k];
+      a[i * n + j] = v / d;
+    }
+  }
+  return true;
+}
+
+// solve (L L') X = B in place; B is n x m row-major with row stride ldb
+inline void chol_solve(int n, const double* l, double* b, int m, long ldb) {
+  for (int i = 0; i < n; ++i) {  // L y = b
+    double* bi = b + i * ldb;
+    for (int k = 0; k < i; ++k) {
+      const double lik = l[i * n + k];
+      const double* bk = b + k * ldb;
+      for (int j = 0; j < m; ++j) bi[j] -= lik * bk[j];
+    }
+    const double d = l[i * n + i];
+    for (int j = 0; j < m; ++j) bi[j] /= d;
+  }
+  for (int i = n - 1; i >= 0; --i) {  // L' x = y
+    double* bi = b + i * ldb;
+    for (int k = i + 1; k < n; ++k) {
+      const double lki = l[k * n + i];
+      const double* bk = b + k * ldb;
+      for (int j = 0; j < m; ++j) bi[j] -= lki * bk[j];
+    }
+    const double d = l[i * n + i];
+    for (int j = 0; j < m; ++j) bi[j] /= d;
+  }
+}
+
 }  // namespace hp

@@ -18,6 +18,85 @@ Condenser::Condenser(const CondenseSpec& spec) : s(spec) {
     qdiag_.push_back(diag);
     qd_.push_back(Q.diagonal());
   }
+  K_.assign(Np, RowMat::Zero(n, nx));
+  kff_ = RowMat::Zero(Np, n);
+  P_ = S_ = Acl_ = SAcl_ = Pt_ = RowMat::Zero(nx, nx);
+  SB_ = RowMat::Zero(nx, n);
+  M_ = RowMat::Zero(n, n);
+  RK_ = RowMat::Zero(n, nx);
+  p_ = sv_ = c_ = tmp_ = Vec::Zero(nx);
+  kv_ = Rk_ = Vec::Zero(n);
+}
+
+bool Condenser::gains(const double* Ap, const double* Bp, const double* Dp) {
+  // V_j(e) = min_du 1/2 e'^T Q_j e' + 1/2 du^T R du + V_{j+1}(e'), e' = A_j e + B_j du + D_j,
+  // V_{j+1}(e) = 1/2 e^T P e + p^T e, V_Np = 0: with S = Q_j + P, s = p,
+  // K_j = -(R + B'SB)^-1 B'S A, k_j = -(R + B'SB)^-1 (B'S D + B's), and with
+  // A_cl = A + B K_j, c = B k_j + D: P <- A_cl' S A_cl + K_j' R K_j, p <- A_cl' (S c + s) + K_j' R k_j
+  const int n = s.n, nx = s.nx, Np = s.Np;
+  const long sA = static_cast<long>(nx) * nx, sB = static_cast<long>(nx) * n;
+  const double* R = s.Rs.data();
+  double *S = S_.data(), *P = P_.data(), *SB = SB_.data(), *M = M_.data(), *Acl = Acl_.data();
+  double *SAcl = SAcl_.data(), *Pt = Pt_.data(), *RK = RK_.data();
+  double *p = p_.data(), *sv = sv_.data(), *kv = kv_.data(), *c = c_.data(), *tmp = tmp_.data();
+  double* Rk = Rk_.data();
+  for (int j = Np - 1; j >= 0; --j) {
+    const double* A = Ap + j * sA;
+    const double* B = Bp + j * sB;
+    const double* D = Dp + static_cast<long>(j) * nx;
+    const double* Q = s.Qs[j].data();
+    const bool last = j == Np - 1;
+    for (long i = 0; i < sA; ++i) S[i] = last ? Q[i] : Q[i] + P[i];
+    for (int i = 0; i < nx; ++i) sv[i] = last ? 0.0 : p[i];
+    gemm_nn(nx, nx, n, S, nx, B, n, SB, n);   // S B
+    gemm_tn(n, nx, n, B, n, SB, n, M, n);     // B' S B
+    for (int i = 0; i < n * n; ++i) M[i] += R[i];
+    if (!chol_factor(n, M)) return false;
+    double* K = K_[j].data();
+    double* k = kff_.data() + static_cast<long>(j) * n;
+    gemm_tn(n, nx, nx, SB, n, A, nx, K, nx);  // B' S A
+    chol_solve(n, M, K, nx, nx);
+    for (long i = 0; i < static_cast<long>(n) * nx; ++i) K[i] = -K[i];
+    gemv_t(n, nx, SB, n, D, kv);              // B' S D + B' s
+    gemv_t(n, nx, B, n, sv, kv, true);
+    chol_solve(n, M, kv, 1, 1);
+    for (int i = 0; i < n; ++i) k[i] = -kv[i];
+    for (long i = 0; i < sA; ++i) Acl[i] = A[i];
+    gemm_nn(nx, n, nx, B, n, K, nx, Acl, nx, true);  // A + B K
+    gemv_n(nx, n, B, n, k, c);                       // B k + D
+    for (int i = 0; i < nx; ++i) c[i] += D[i];
+    gemm_nn(nx, nx, nx, S, nx, Acl, nx, SAcl, nx);
+    gemm_tn(nx, nx, nx, Acl, nx, SAcl, nx, Pt, nx);  // A_cl' S A_cl
+    gemm_nn(n, n, nx, R, n, K, nx, RK, nx);
+    gemm_tn(nx, n, nx, K, nx, RK, nx, Pt, nx, true);  // + K' R K
+    for (int a = 0; a < nx; ++a)
+      for (int b = 0; b < nx; ++b) P[a * nx + b] = 0.5 * (Pt[a * nx + b] + Pt[b * nx + a]);
+    gemv_n(nx, nx, S, nx, c, tmp);  // S c + s
+    for (int i = 0; i < nx; ++i) tmp[i] += sv[i];
+    gemv_t(nx, nx, Acl, nx, tmp, p);  // A_cl' (S c + s)
+    gemv_n(n, n, R, n, k, Rk);
+    gemv_t(nx, n, K, nx, Rk, p, true);  // + K' R k
+  }
+  return true;
+}
+
+void Condenser::rollout(const double* Ap, const double* Bp, const double* Dp, const double* e0,
+                        double* x, RowMat& Epred) const {
+  const int n = s.n, nx = s.nx, Np = s.Np;
+  const long sA = static_cast<long>(nx) * nx, sB = static_cast<long>(nx) * n;
+  if (Epred.rows() != Np || Epred.cols() != nx) Epred.resize(Np, nx);
+  double* ep = Epred.data();
+  const double* e = e0;
+  for (int j = 0; j < Np; ++j) {
+    double* du = x + static_cast<long>(j) * n;
+    gemv_n(n, nx, K_[j].data(), nx, e, du);
+    for (int i = 0; i < n; ++i) du[i] += kff_(j, i);
+    double* en = ep + static_cast<long>(j) * nx;
+    gemv_n(nx, nx, Ap + j * sA, nx, e, en);
+    gemv_n(nx, n, Bp + j * sB, n, du, en, true);
+    for (int i = 0; i < nx; ++i) en[i] += Dp[static_cast<long>(j) * nx + i];
+    e = en;
+  }
 }
 
 void Condenser::condense(const double* Ap, const double* Bp, const double* Dp, const double* e0) {

@@ -41,9 +41,20 @@ class Condenser {
   RowMat Erows; // row_map E_free per stage (Np x nr)
   // Z = G x per stage by the recursion z_i = A_i z_{i-1} + B_i x_i, shape (Np x nx)
   void response(const double* A, const double* B, const double* x, RowMat& Z) const;
+  // The unconstrained minimiser -H^-1 g without H (CondensedQP._riccati): the Riccati
+  // recursion of the same LQ problem, backwards over the stages (gains: needs only the
+  // rows, D included; false when a stage's R + B'SB is not positive definite) and forwards
+  // from e0 (rollout: x (Np n) and the predicted errors E = G x + E_free, Np x nx). O(Np).
+  bool gains(const double* A, const double* B, const double* D);
+  void rollout(const double* A, const double* B, const double* D, const double* e0, double* x,
+               RowMat& Epred) const;
 
  private:
   RowMat lam_, Wa_, Wb_;
+  // Riccati: the gains du_j = K_j e_j + k_j, and the work of the backward pass
+  std::vector<RowMat> K_;
+  RowMat kff_, P_, S_, SB_, M_, Acl_, SAcl_, RK_, Pt_;
+  Vec p_, sv_, kv_, c_, tmp_, Rk_;
   std::vector<bool> qdiag_;
   std::vector<Vec> qd_;
 };

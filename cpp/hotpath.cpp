@@ -452,16 +452,19 @@ void Hotpath::prepare() {
   read_table_scalars();
   ensure(k);
   const long r0 = k - base_;
-  cond_->matrices(tab_.A.data() + r0 * nx_ * nx_, tab_.B.data() + r0 * nx_ * n_);
-  h_factored_ = false;
-  if (qpconf_.unconstrained_first) factor_H();
+  const double* A = tab_.A.data() + r0 * nx_ * nx_;
+  const double* B = tab_.B.data() + r0 * nx_ * n_;
+  if (qpconf_.unconstrained_first)  // the Riccati gains; G, C, H only if ProxQP is needed
+    gains_ok_ = cond_->gains(A, B, tab_.D.data() + r0 * nx_);
+  else
+    cond_->matrices(A, B);
   prepared_k_ = k;
 }
 
-void Hotpath::factor_H() {
-  llt_.compute(cond_->H);
-  llt_ok_ = llt_.info() == Eigen::Success;
-  h_factored_ = true;
+void Hotpath::ensure_matrices() {
+  if (mats_ready_) return;
+  cond_->matrices(tab_A(), tab_B());
+  mats_ready_ = true;
 }
 
 nb::object Hotpath::core(double t, nb::handle x) {
@@ -524,13 +527,17 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   const double* B0 = tab_.B.data() + r0 * nx * n;
   const double* D0 = tab_.D.data() + r0 * nx;
   const auto c2 = clk::now();
-  // 3. QP data (the matrices prepared for this window unless rows of it were recomputed)
-  if (prepared_k_ == k && fresh == 0) {
-    cond_->vectors(A0, B0, D0, e0_.data());
-    ++prepared_steps;
+  // 3. QP data (what prepare() computed for this window unless rows of it were recomputed:
+  // the Riccati gains, or with unconstrained_first off G, C, H; those only when ProxQP runs)
+  const bool prepared = prepared_k_ == k && fresh == 0;
+  if (prepared) ++prepared_steps;
+  cond_->vectors(A0, B0, D0, e0_.data());
+  if (qpconf_.unconstrained_first) {
+    if (!prepared) gains_ok_ = cond_->gains(A0, B0, D0);
+    mats_ready_ = false;
   } else {
-    cond_->condense(A0, B0, D0, e0_.data());
-    h_factored_ = false;
+    if (!prepared) cond_->matrices(A0, B0);
+    mats_ready_ = true;
   }
   prepared_k_ = -1;
   bounds(r0);
@@ -740,11 +747,10 @@ bool Hotpath::run_qp(DenseQP& qp, int which, const double* C, const double* l, c
   return ok;
 }
 
-bool Hotpath::rows_inside() {
-  // every state row of the plan xsol_ within row_tol (CondensedQP.solve's test of the
-  // screened solution)
+bool Hotpath::rows_inside() const {
+  // every state row of the plan whose response G x is Z_ within row_tol (CondensedQP.solve's
+  // test of the screened solution)
   const int nx = nx_, Np = Np_, nr = nr_, n = n_;
-  cond_->response(tab_A(), tab_B(), xsol_.data(), Z_);
   for (int j = 0; j < Np; ++j) {
     for (int i = 0; i < nr; ++i) {
       const double zi = i < nx ? Z_(j, i) : brake_c_[i - nx] * Z_(j, i - nx) + Z_(j, i - n);
@@ -756,18 +762,19 @@ bool Hotpath::rows_inside() {
 }
 
 bool Hotpath::unconstrained() {
-  // CondensedQP._unconstrained: x = -H^-1 g if it satisfies the box and the terminal rows
-  // exactly and every state row within row_tol
-  if (!h_factored_) factor_H();
-  if (!llt_ok_) return false;
-  xsol_ = -cond_->g;
-  llt_.solveInPlace(xsol_);
+  // CondensedQP._unconstrained: the Riccati minimiser if it satisfies the box and the
+  // terminal rows exactly and every state row within row_tol
+  if (!gains_ok_) return false;
+  if (xsol_.size() != N_) xsol_.resize(N_);
+  cond_->rollout(tab_A(), tab_B(), tab_D(), e0_.data(), xsol_.data(), Epred_);
   for (long i = 0; i < N_; ++i)
     if (!(xsol_[i] >= lb_[i] && xsol_[i] <= ub_[i])) return false;
-  const long m = static_cast<long>(Np_) * nr_;
-  for (int i = 0; i < nx_; ++i) {
-    const double t = cond_->C.row(m + i).dot(xsol_);
-    if (!(t >= lfull_[m + i] && t <= ufull_[m + i])) return false;
+  Z_ = Epred_ - cond_->E;  // G x
+  if (terminal_) {  // C_f x = V^-1 G_Np x
+    Vinv_.left(n_, Z_.row(Np_ - 1).transpose(), w_nx3_);
+    const long m = static_cast<long>(Np_) * nr_;
+    for (int i = 0; i < nx_; ++i)
+      if (!(w_nx3_[i] >= lfull_[m + i] && w_nx3_[i] <= ufull_[m + i])) return false;
   }
   return rows_inside();
 }
@@ -776,13 +783,14 @@ bool Hotpath::solve(int* iters) {
   // CondensedQP.solve: the unconstrained minimiser if it is feasible; else the screened QP
   // (last stage's rows, terminal rows, input box) first, its solution kept when it
   // satisfies every state row, else the full QP
+  *iters = 0;
+  if (qpconf_.unconstrained_first && unconstrained()) return true;
+  ensure_matrices();
   const int nr = nr_;
   const long m = static_cast<long>(Np_) * nr;
   const RowMat& C = cond_->C;
   const double* H = cond_->H.data();
   const double* g = cond_->g.data();
-  *iters = 0;
-  if (qpconf_.unconstrained_first && unconstrained()) return true;
   int it = 0;
   if (screening_) {
     const long off = m - nr;
@@ -791,6 +799,7 @@ bool Hotpath::solve(int* iters) {
     *iters += it;
     if (ok) {
       xsol_ = CMapV(qp_red_->x(), N_);
+      cond_->response(tab_A(), tab_B(), xsol_.data(), Z_);
       if (rows_inside()) return true;
     }
   }
@@ -804,6 +813,7 @@ bool Hotpath::solve(int* iters) {
 bool Hotpath::solve_soft(int* iters) {
   // CondensedQP.solve_soft: l - s sigma <= C_rows dU <= u + s sigma, s >= 0, cost + rho s
   const long N = N_, m = static_cast<long>(Np_) * nr_;
+  ensure_matrices();
   if (!qp_soft_) {
     qp_soft_ = std::make_unique<DenseQP>(N + 1, 2 * m, qpconf_, true);  // see solve_soft
     qp_soft_->set_max_iter(std::min(qpconf_.max_iter, qpconf_.max_iter_soft));
@@ -870,6 +880,11 @@ double Hotpath::bench(const std::string& what, int reps) {
   long computed_row = base_ + r0 + Np_;  // the newest row (recomputed in place)
   if (what == "row") f = [&] { compute_row(computed_row); };
   else if (what == "condense") f = [&] { cond_->condense(A0, B0, D0, e0_.data()); };
+  else if (what == "matrices") f = [&] { cond_->matrices(A0, B0); };
+  else if (what == "vectors") f = [&] { cond_->vectors(A0, B0, D0, e0_.data()); };
+  else if (what == "gains") f = [&] { cond_->gains(A0, B0, D0); };
+  else if (what == "rollout") f = [&] { cond_->rollout(A0, B0, D0, e0_.data(), xsol_.data(), Epred_); };
+  else if (what == "unconstrained") f = [&] { unconstrained(); };
   else if (what == "bounds") f = [&] { bounds(r0); };
   else if (what == "feedforward") f = [&] { feedforward(r0); };
   else if (what == "response") f = [&] { cond_->response(A0, B0, xsol_.data(), Z_); };
@@ -908,6 +923,7 @@ nb::dict Hotpath::views() {
     return nb::ndarray<nb::numpy, double>(p, shape.size(), shape.begin(), owner);
   };
   const size_t N = N_, m = static_cast<size_t>(Np_) * nr_ + nx_;
+  ensure_matrices();
   d["H"] = view(cond_->H.data(), {N, N});
   d["g"] = view(cond_->g.data(), {N});
   d["C"] = view(cond_->C.data(), {m, N});

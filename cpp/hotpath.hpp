@@ -108,8 +108,9 @@ class Hotpath {
   std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
-  Eigen::LLT<Eigen::MatrixXd> llt_;  // of cond_->H (QPSettings.unconstrained_first)
-  bool llt_ok_ = false, h_factored_ = false;
+  // QPSettings.unconstrained_first: cond_'s Riccati gains are valid; its G, C, H are this
+  // step's (formed only when ProxQP runs)
+  bool gains_ok_ = false, mats_ready_ = false;
   long prepared_k_ = -1;  // the window whose matrices cond_ holds (prepare), -1: none
   int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
@@ -120,7 +121,7 @@ class Hotpath {
   Vec x_prev_, tau_prev_, x_pred_, x_pred_nom_, last_dU_v_, plan_end_v_, pi_tab_, warm_;
   RowMat Bv_prev_, Minv_prev_, plan_E_v_;
   // work
-  RowMat Uff_, Aq_, Av_, Minv_w_, Yfull_, Z_;
+  RowMat Uff_, Aq_, Av_, Minv_w_, Yfull_, Z_, Epred_;
   Vec e0_, lfull_, ufull_, lb_, ub_, xsol_, tau_, du0_, xbuf_, params_w_, c_w_;
   RowMat Hs_, Cs_;
   // scratch of compute_row / check_row / the step (sized once)
@@ -144,9 +145,9 @@ class Hotpath {
               const double* lb, const double* ub, const double* H, const double* g,
               const double* warm, int* iters);
   bool solve(int* iters);
-  bool unconstrained();  // the unconstrained minimiser into xsol_ if feasible
-  bool rows_inside();    // every state row of xsol_ within row_tol
-  void factor_H();       // llt_ of cond_->H
+  bool unconstrained();       // the unconstrained minimiser into xsol_ if feasible
+  bool rows_inside() const;  // every state row of the response Z_ within row_tol
+  void ensure_matrices();    // G, C, H of this step's window (for ProxQP)
   bool solve_soft(int* iters);
   void fallback(long k);
   void mirror_estimator();
@@ -154,6 +155,7 @@ class Hotpath {
   nb::object new_tau_array();
   const double* tab_A() const { return tab_.A.data() + r0_ * nx_ * nx_; }
   const double* tab_B() const { return tab_.B.data() + r0_ * nx_ * n_; }
+  const double* tab_D() const { return tab_.D.data() + r0_ * nx_; }
 };
 
 }  // namespace hp

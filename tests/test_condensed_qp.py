@@ -89,11 +89,23 @@ def test_an_active_constraint_sends_the_solve_to_proxqp(which, seed):
     np.testing.assert_allclose(qp.x, ref.x, rtol=0, atol=1e-9 * np.abs(ref.x).max())
 
 
-def test_a_hessian_that_is_not_positive_definite_is_left_to_proxqp():
-    """The factorisation fails (H made indefinite): no shortcut, ProxQP answers."""
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize(("n", "Np"), [(1, 1), (3, 10), (7, 5), (6, 40)])
+def test_the_riccati_recursion_is_the_dense_solve(seed, n, Np):
+    """The stage recursion (no H) against ``−H⁻¹ g`` from the condensed H and g (an
+    independent derivation: the same LQ problem summed over the stages), to 1e-9."""
+    qp = _problem(seed, n, Np)
+    x = qp.riccati()
+    ref = -np.linalg.solve(qp.H, qp.g)
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+
+
+def test_a_stage_that_is_not_positive_definite_is_left_to_proxqp():
+    """R made indefinite: the recursion reports it (None) and the shortcut declines."""
     qp = _problem(0)
-    qp.H = qp.H - 2.0 * np.abs(np.linalg.eigvalsh(qp.H)).max() * np.eye(qp.n)
+    qp.Rbar[:] = -1e3 * np.abs(qp.H).max() * np.eye(qp.n)
     bounds = _loose(qp)
+    assert qp.riccati() is None
     assert not qp._unconstrained(*bounds[:4], *bounds[4:])
 
 

@@ -16,10 +16,10 @@ model ``e_{j+1} = A_j e_j + B_j δu_j + D_j`` give the stacked prediction
 
 with ``Q̄ = blkdiag(Q, …, Q, H)``, the tightened state bounds on the rows of ``G``, the
 terminal set's rows ``C_f = V^{-1} G_{Np}`` and the input bounds as ProxQP box
-constraints. A step first tries the unconstrained minimiser ``−H⁻¹ g`` (exact when it is
-feasible: ``QPSettings.unconstrained_first``); the ProxQP objects are built once, and
-every step that calls them updates them in place and warm-starts from the shifted
-solution.
+constraints. A step first tries the unconstrained minimiser ``−H⁻¹ g`` (by a Riccati
+recursion; exact when it is feasible: ``QPSettings.unconstrained_first``); the ProxQP
+objects are built once, and every step that calls them updates them in place and
+warm-starts from the shifted solution.
 """
 
 from __future__ import annotations
@@ -69,10 +69,12 @@ class QPSettings:
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
     unconstrained_first : bool
-        Before any ProxQP solve, factor ``H`` (Cholesky) and take the unconstrained
-        minimiser ``−H⁻¹ g`` when it satisfies the input box and the terminal rows exactly
-        and every state row within ``row_tol``: a convex QP's unconstrained minimiser that
-        is feasible is its solution (exact, where ProxQP stops at ``eps_abs``). On the
+        Before any ProxQP solve, take the unconstrained minimiser ``−H⁻¹ g`` (by the
+        Riccati recursion over the stages, O(Np): :meth:`CondensedQP.riccati`) when it
+        satisfies the input box and the terminal rows exactly and every state row within
+        ``row_tol``: a convex QP's unconstrained minimiser that is feasible is its solution
+        (exact, where ProxQP stops at ``eps_abs``). The compiled step then forms ``G``,
+        ``C`` and ``H`` only on the steps that call ProxQP. On the
         paper's arm the constraints are inactive at nearly every step of the documented
         scenarios, and ProxQP's solve was most of the step.
     screening : bool
@@ -215,6 +217,7 @@ class CondensedQP:
             Rows of the terminal set (``C_f = V_inv G_{Np}``).
         """
         nx, nu, Np = self.nx, self.nu, self.Np
+        self._stages = (A, B, D, e0)
         G = self.G
         E = self.E_free
         G[:nx, :nu] = B[0]
@@ -290,17 +293,55 @@ class CondensedQP:
         self.used_full = True
         return ok, iters + it
 
+    def riccati(self) -> np.ndarray | None:
+        r"""The unconstrained minimiser ``−H⁻¹ g`` of the last condensed QP without ``H``: the
+        Riccati recursion of the same LQ problem over the stages (O(Np); the compiled step
+        runs the backward pass in ``prepare()``).
+
+        With the cost-to-go ``V_{j+1}(e) = ½ eᵀPe + pᵀe`` (``V_Np = 0``), ``S = Q_j + P``:
+        ``δu_j = K_j e_j + k_j``, ``K_j = −(R + BᵀSB)⁻¹ BᵀSA``,
+        ``k_j = −(R + BᵀSB)⁻¹ (BᵀSD + Bᵀp)``; then ``P ← A_clᵀ S A_cl + K_jᵀRK_j`` and
+        ``p ← A_clᵀ(S c + p) + K_jᵀR k_j`` with ``A_cl = A + BK_j``, ``c = Bk_j + D``.
+
+        Returns ``δU``, shape (Np nu,), or None when a stage's ``R + BᵀSB`` is not positive
+        definite.
+        """
+        A, B, D, e0 = self._stages
+        nx, nu, Np = self.nx, self.nu, self.Np
+        R = self.Rbar[:nu, :nu]
+        P = np.zeros((nx, nx))
+        p = np.zeros(nx)
+        K = np.empty((Np, nu, nx))
+        k = np.empty((Np, nu))
+        for j in range(Np - 1, -1, -1):
+            S = self.Qstack[j] + P
+            SB = S @ B[j]
+            try:
+                L = np.linalg.cholesky(R + B[j].T @ SB)
+            except np.linalg.LinAlgError:
+                return None
+            K[j] = -cho_solve((L, True), SB.T @ A[j], check_finite=False)
+            k[j] = -cho_solve((L, True), SB.T @ D[j] + B[j].T @ p, check_finite=False)
+            Acl = A[j] + B[j] @ K[j]
+            c = B[j] @ k[j] + D[j]
+            Pt = Acl.T @ (S @ Acl) + K[j].T @ (R @ K[j])
+            P = 0.5 * (Pt + Pt.T)
+            p = Acl.T @ (S @ c + p) + K[j].T @ (R @ k[j])
+        x = np.empty(Np * nu)
+        e = e0
+        for j in range(Np):
+            du = K[j] @ e + k[j]
+            x[j * nu:(j + 1) * nu] = du
+            e = A[j] @ e + B[j] @ du + D[j]
+        return x
+
     def _unconstrained(self, l, u, lb, ub, lt, ut) -> bool:
-        """``x = −H⁻¹ g`` (Cholesky; H = GᵀQ̄G + R̄ is positive definite for R ≻ 0) kept in
-        :attr:`x` if it satisfies ``lb ≤ x ≤ ub`` and ``lt ≤ C_f x ≤ ut`` exactly and every
-        state row within ``row_tol`` (the screened solution's test); False otherwise
-        (also when the factorisation fails or ``x`` is not finite)."""
-        try:
-            L = np.linalg.cholesky(self.H)
-        except np.linalg.LinAlgError:
-            return False
-        x = -cho_solve((L, True), self.g, check_finite=False)
-        if not bool(((x >= lb) & (x <= ub)).all()):
+        """The unconstrained minimiser (:meth:`riccati`) kept in :attr:`x` if it satisfies
+        ``lb ≤ x ≤ ub`` and ``lt ≤ C_f x ≤ ut`` exactly and every state row within
+        ``row_tol`` (the screened solution's test); False otherwise (also when the
+        recursion fails or ``x`` is not finite)."""
+        x = self.riccati()
+        if x is None or not bool(((x >= lb) & (x <= ub)).all()):
             return False
         if lt is not None:
             t = self.C_term @ x
