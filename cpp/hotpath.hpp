@@ -51,9 +51,10 @@ class Hotpath {
   // RobustAdaptiveMPC._step on a validated state
   nb::object core(double t, nb::handle x);
   // the preparation of the next step (the real-time iteration's preparation phase): the
-  // model rows of the next window and its condensed matrices (G, C, H), which need no
-  // measurement; the next step then condenses only what needs e0 (E_free, g), unless the
-  // estimate's refresh recomputed rows of the window (then it condenses in full). The
+  // model rows of the next window and what needs no measurement — the Riccati gains of the
+  // unconstrained minimiser (QPSettings.unconstrained_first), else the condensed matrices
+  // G, C, H; the next step then computes only what needs e0 (E_free, g, the rollout), unless
+  // the estimate's refresh recomputed rows of the window (then it computes all of it). The
   // values are the same either way. No-op before the first step and in capture mode.
   void prepare();
   // ModelTable rows k .. k + Np (ensure; returns how many rows it computed), and one row
@@ -67,7 +68,7 @@ class Hotpath {
   bool capture = false;
   std::vector<QPCall> calls;
   double solver_ns = 0.0;  // ProxQP time (init/update + solve) of the last step
-  long prepared_steps = 0;  // steps that used the matrices prepare() condensed
+  long prepared_steps = 0;  // steps that used what prepare() computed
   nb::dict views();        // numpy views of the condensed QP (H, g, C, E_free, ...)
   // the smallest wall time [ns] of one call of a piece of the step, over `reps` calls on the
   // data of the last step (for profiling: the pieces run on their own)
@@ -111,7 +112,7 @@ class Hotpath {
   // QPSettings.unconstrained_first: cond_'s Riccati gains are valid; its G, C, H are this
   // step's (formed only when ProxQP runs)
   bool gains_ok_ = false, mats_ready_ = false;
-  long prepared_k_ = -1;  // the window whose matrices cond_ holds (prepare), -1: none
+  long prepared_k_ = -1;  // the window prepare() computed for, -1: none
   int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
   void set_iteration_limit(int k);

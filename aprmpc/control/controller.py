@@ -191,8 +191,9 @@ class Controller(ABC):
         the actuators hold the torque): the preparation phase of a real-time iteration,
         which takes it out of the step's latency. ``step`` does whatever it left undone, so
         calling it or not never changes a torque. A no-op here; the MPCs compute the next
-        window's model rows and, with the compiled step, its condensed matrices
-        (``aprmpc.run`` calls it after each sample and records its time)."""
+        window's model rows and, with the compiled step, the part of the QP solution
+        that needs no measurement (``aprmpc.run`` calls it after each sample and records
+        its time)."""
         return None  # a control law without a preparation phase
 
     def step(self, t: float, x: np.ndarray) -> np.ndarray:

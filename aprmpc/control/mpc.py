@@ -786,7 +786,8 @@ class RobustAdaptiveMPC(Controller):
 
     def prepare(self) -> None:
         """The next window's model rows (:meth:`Controller.prepare`); the compiled step
-        also condenses its matrices."""
+        also runs the Riccati backward pass of the unconstrained minimiser (or, with
+        ``QPSettings.unconstrained_first`` off, condenses the matrices)."""
         if self._k_prev is not None:
             self.table.ensure(self._k_prev + 1)
 
