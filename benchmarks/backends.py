@@ -36,6 +36,7 @@ move by up to 2× between runs: the ratios of one run are what to read.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import logging
 import sys
@@ -101,7 +102,7 @@ def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
     u_py, u_cpp = runs["python"][0]["u"], runs["cpp"][0]["u"]
     pr = best["prepared"]
     scale = float(np.max(np.abs(u_py))) + 1e-12
-    row = {"arm": arm, "Np": Np, "scenario": scenario,
+    row = {"arm": arm, "Np": Np, "n": int(u_py.shape[1]), "scenario": scenario,
            "python_median_us": best["python"]["median"], "python_p99_us": best["python"]["p99"],
            "cpp_median_us": best["cpp"]["median"], "cpp_p99_us": best["cpp"]["p99"],
            "python_phases_us": best["python"]["phases_us"],
@@ -227,6 +228,52 @@ def _markdown(rows: list[dict], tg: list[dict], args) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _plot(rows: list[dict], path: Path) -> None:
+    """Step time against Np per arm (log-log): the Python step, the compiled step, its
+    latency with the preparation phase and the work per sample (step + prepare), and a
+    reference line of slope 1; beside it the same at Np = 10 against the arm's joints."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from aprmpc.records.atomic import atomic_write
+
+    series = (("python_median_us", "Python step", ":"), ("cpp_median_us", "compiled step", "-"),
+              ("prepared_median_us", "latency (after prepare)", "--"),
+              ("cycle_median_us", "step + prepare", "-."))
+    arms = list(dict.fromkeys(r["arm"] for r in rows))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for i, arm in enumerate(arms):
+        pts = sorted((r for r in rows if r["arm"] == arm), key=lambda r: r["Np"])
+        Np = [r["Np"] for r in pts]
+        for key, label, ls in series:
+            ax.loglog(Np, [r[key] for r in pts], ls, marker="o", ms=3, color=f"C{i}",
+                      label=f"{arm}: {label}")
+    lo = min(r["Np"] for r in rows)
+    hi = max(r["Np"] for r in rows)
+    base = min(r["prepared_median_us"] for r in rows)
+    ax.loglog([lo, hi], [base, base * hi / lo], color="0.6", lw=0.8, label="slope 1")
+    ax.set_xlabel("horizon Np")
+    ax.set_ylabel("median per step [µs]")
+    ax.legend(fontsize=6, ncol=2)
+    at10 = sorted((r for r in rows if r["Np"] == 10), key=lambda r: r["n"])
+    if at10:
+        for key, label, ls in series:
+            bx.semilogy([r["n"] for r in at10], [r[key] for r in at10], ls, marker="o",
+                        color="k", label=label)
+        for r in at10:
+            bx.annotate(r["arm"], (r["n"], r["cpp_median_us"]), fontsize=7)
+        bx.set_xlabel("joints (Np = 10)")
+        bx.legend(fontsize=7)
+    fig.suptitle(f"APRMPC step, scenario {rows[0]['scenario']} (benchmarks/backends.py)")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=110, format="png")
+    plt.close(fig)
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--arms", nargs="+", default=["three_link", "ur5", "panda"])
@@ -270,6 +317,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(args.out, lambda f: f.write(text.encode()))
     print(f"wrote {args.out}")
+    if len(args.horizons) > 1:
+        png = args.out.with_name("backends_scaling.png")
+        _plot(rows, png)
+        print(f"wrote {png}")
     return 0
 
 
