@@ -21,10 +21,13 @@ better of the two medians per backend is kept. It prints and writes
   and p99 ≤ 2× its median, Panda Np = 40 under 2 ms, slope ≤ 1.1;
 * a third run per configuration, "prepared": the cpp step with ``ctrl.prepare()`` after each
   plant step (as ``aprmpc.run`` does: the real-time iteration's preparation phase, which
-  computes the next window's model rows and condensed matrices before its measurement).
+  computes the next window's model rows and the part of the QP solution that needs no
+  measurement).
   Its step median is the latency from measurement to torque; "cycle" is the median of that
   step plus the preparation before it (the work per sample, to compare with peers). Its
   torques must equal the unprepared cpp step's exactly.
+* for three-link at Np = 10 a fourth, prepared and with ``QPSettings.unconstrained_first``
+  off, so that ProxQP solves every step: the overhead of the step around ProxQP.
 
 Scenario ``peer_task`` by default (the peer comparison's task). Timings on a shared machine
 move by up to 2× between runs: the ratios of one run are what to read.
@@ -50,7 +53,7 @@ WARMUP = 50
 
 
 def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float,
-             prepared: bool = False) -> dict:
+             prepared: bool = False, shortcut: bool = True) -> dict:
     """One closed loop from rest at ``q_r(0)``: the step's wall time (``info.compute_time``)
     and its phases (``controller.timings``), per step. ``prepared``: ``ctrl.prepare()`` runs
     after each plant step, as in ``aprmpc.run`` (its wall time is timed too)."""
@@ -58,7 +61,10 @@ def run_once(arm: str, Np: int, backend: str, scenario: str, duration: float,
 
     robot = aprmpc.load_robot(arm)
     ref = aprmpc.default_reference(robot)
-    ctrl = aprmpc.APRMPC(robot, ref, 0.01, Np=Np, backend=backend)
+    from aprmpc.control.condensed_qp import QPSettings
+
+    ctrl = aprmpc.APRMPC(robot, ref, 0.01, Np=Np, backend=backend,
+                         qp=QPSettings(unconstrained_first=shortcut))
     plant = aprmpc.Plant(robot, aprmpc.make_scenario(scenario, robot, seed=0).config)
     n, steps = robot.nv, round(duration / 0.01)
     x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(n)]), 0.0)
@@ -98,6 +104,10 @@ def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
     for backend in ("python", "cpp", "prepared", "python", "cpp", "prepared"):
         runs[backend].append(run_once(arm, Np, "cpp" if backend == "prepared" else backend,
                                       scenario, duration, prepared=backend == "prepared"))
+    if (arm, Np) == ("three_link", 10):  # ProxQP at every step: the overhead around it
+        for _ in range(2):
+            runs.setdefault("proxqp", []).append(run_once(arm, Np, "cpp", scenario, duration,
+                                                          prepared=True, shortcut=False))
     best = {b: min(r, key=lambda x: x["median"]) for b, r in runs.items()}
     u_py, u_cpp = runs["python"][0]["u"], runs["cpp"][0]["u"]
     pr = best["prepared"]
@@ -117,6 +127,12 @@ def bench(arm: str, Np: int, scenario: str, duration: float) -> dict:
            "rmse_tail_python": runs["python"][0]["rmse_tail"],
            "rmse_tail_cpp": runs["cpp"][0]["rmse_tail"],
            "cpp_used": all(r["used_cpp"] for r in runs["cpp"])}
+    if "proxqp" in best:
+        fq = best["proxqp"]
+        row.update(proxqp_every_step_latency_us=fq["median"],
+                   proxqp_every_step_solve_us=fq["phases_us"]["qp_solve"],
+                   proxqp_every_step_prepare_us=fq["prepare_median"],
+                   proxqp_every_step_cycle_us=fq["cycle_median"])
     print(f"{arm:>10} Np={Np:>2}: python {row['python_median_us']:8.1f} µs "
           f"(p99 {row['python_p99_us']:7.1f})  cpp {row['cpp_median_us']:7.1f} µs "
           f"(p99 {row['cpp_p99_us']:7.1f})  ×{row['speedup']:4.1f}  prepared "
@@ -160,6 +176,11 @@ def targets(rows: list[dict], arms: list[str]) -> list[dict]:
                     r["cpp_median_us"] / r["cpp_phases_us"]["qp_solve"], 1.5))
         out.append(("three_link Np=10 prepared step (latency) <= 1.5 x its solve phase",
                     r["prepared_median_us"] / r["prepared_phases_us"]["qp_solve"], 1.5))
+        if "proxqp_every_step_latency_us" in r:
+            out.append(("three_link Np=10, ProxQP at every step (unconstrained_first off): "
+                        "prepared latency <= 1.5 x its ProxQP solve",
+                        r["proxqp_every_step_latency_us"] / r["proxqp_every_step_solve_us"],
+                        1.5))
     r = find("panda", 10)
     if r:
         out.append(("panda Np=10 cpp median <= 200 µs", r["cpp_median_us"], 200.0))
