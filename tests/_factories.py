@@ -104,3 +104,17 @@ class AccelerationDisturbance:
         M = self._pin.crba(self.model, self.data, q)
         M = np.triu(M) + np.triu(M, 1).T
         return M @ self.a[k]
+
+
+def random_stages(rng: np.random.Generator, n: int, Np: int):
+    """Random stage models of the arm's structure for the condensed QP, ``nx = 2 n``:
+    ``A`` (Np, nx, nx) near the identity, ``B`` (Np, nx, n), ``D`` (Np, nx), ``e0`` (nx,),
+    diagonal stage weights ``Q`` (nx, nx) and ``R`` (n, n)."""
+    nx = 2 * n
+    A = np.eye(nx) + 0.05 * rng.standard_normal((Np, nx, nx))
+    B = 0.01 * rng.standard_normal((Np, nx, n))
+    D = 1e-3 * rng.standard_normal((Np, nx))
+    e0 = 1e-2 * rng.standard_normal(nx)
+    Q = np.diag(rng.uniform(1.0, 1e4, nx))
+    R = np.diag(rng.uniform(1e-4, 1e-2, n))
+    return A, B, D, e0, Q, R

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _factories import random_stages
 
 import aprmpc
 from aprmpc.control.condensed_qp import INF, CondensedQP, QPSettings
@@ -19,15 +20,9 @@ TS = 0.01
 
 
 def _problem(seed: int, n: int = 3, Np: int = 10, shortcut: bool = True) -> CondensedQP:
-    """A random condensed QP of the arm's structure (as tests/test_hotpath.py builds)."""
-    rng = np.random.default_rng(seed)
+    """A random condensed QP of the arm's structure."""
     nx = 2 * n
-    A = np.eye(nx) + 0.05 * rng.standard_normal((Np, nx, nx))
-    B = 0.01 * rng.standard_normal((Np, nx, n))
-    D = 1e-3 * rng.standard_normal((Np, nx))
-    e0 = 1e-2 * rng.standard_normal(nx)
-    Q = np.diag(rng.uniform(1.0, 1e4, nx))
-    R = np.diag(rng.uniform(1e-4, 1e-2, n))
+    A, B, D, e0, Q, R = random_stages(np.random.default_rng(seed), n, Np)
     qp = CondensedQP(nx, n, Np, Q, R, QPSettings(unconstrained_first=shortcut))
     qp.set_terminal_weight(10.0 * Q)
     qp.condense(A, B, D, e0, np.eye(nx))

@@ -26,6 +26,7 @@ import weakref
 
 import numpy as np
 import pytest
+from _factories import random_stages
 
 import aprmpc
 from aprmpc.control import hotpath
@@ -271,12 +272,7 @@ def test_condensing_matches_the_python_qp(ext, n, Np, braking):
     the state rows (with the braking rows v + c q) of CondensedQP.condense, to 1e-12."""
     rng = np.random.default_rng(10 * n + Np)
     nx = 2 * n
-    A = np.eye(nx) + 0.05 * rng.standard_normal((Np, nx, nx))
-    B = 0.01 * rng.standard_normal((Np, nx, n))
-    D = 1e-3 * rng.standard_normal((Np, nx))
-    e0 = 1e-2 * rng.standard_normal(nx)
-    Q = np.diag(rng.uniform(1.0, 1e4, nx))
-    R = np.diag(rng.uniform(1e-4, 1e-2, n))
+    A, B, D, e0, Q, R = random_stages(rng, n, Np)
     M = rng.standard_normal((nx, nx))
     H = M @ M.T + np.eye(nx)
     V2_inv = rng.standard_normal((2, 2))
