@@ -33,9 +33,9 @@ SERIES = (  # key, label, colour
     ("qp_update", "condensing + QP update", "tab:blue"),
     ("model", "linearise + discretise", "tab:green"),
 )
-STACK = (("horizon", "tab:olive"), ("estimator", "tab:purple"), ("linearize", "tab:green"),
-         ("discretize", "tab:cyan"), ("qp_update", "tab:blue"), ("qp_solve", "tab:red"),
-         ("output", "tab:orange"), ("other", "tab:gray"))
+STACK = (("horizon", "tab:olive"), ("estimator", "tab:purple"), ("model", "tab:green"),
+         ("qp_update", "tab:blue"), ("qp_solve", "tab:red"), ("output", "tab:orange"),
+         ("other", "tab:gray"))
 
 
 def value(row: dict, key: str) -> float:
@@ -44,9 +44,10 @@ def value(row: dict, key: str) -> float:
         return row["total_us"]["median"]
     if key == "qp_alone":
         return row["qp_alone_us"]["median"]
-    if key == "model":
-        return row["phases_us"]["linearize"]["median"] + row["phases_us"]["discretize"]["median"]
-    return row["phases_us"][key]["median"]
+    ph = row["phases_us"]
+    if key == "model" and "model" not in ph:  # step_time.json before the model-row phase
+        return ph["linearize"]["median"] + ph["discretize"]["median"]
+    return ph[key]["median"] if key in ph else 0.0
 
 
 def mpc_rows(data: dict) -> list[dict]:

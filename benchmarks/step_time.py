@@ -81,8 +81,7 @@ PHASES = tuple(RobustAdaptiveMPC.PHASES)
 PHASE_LABELS = {
     "horizon": "reference horizon + feedforward (RNEA)",
     "estimator": "estimator update",
-    "linearize": "linearise (ABA derivatives)",
-    "discretize": "discretise (ZOH)",
+    "model": "model rows (RNEA, ABA derivatives, ZOH) the window needs",
     "qp_update": "QP update (condensing + bounds)",
     "qp_solve": "QP solve (ProxQP update + solve)",
     "output": "tube/feedback + output",
@@ -181,7 +180,8 @@ class LockstepQP:
 
 class FullQPReplay:
     """Wraps ``controller.qp.solve``: records its arguments (state-row bounds ``l, u``,
-    input box ``lb, ub``, warm start) and the current ``controller.qp.H, g, G``, then
+    terminal rows, input box ``lb, ub``, warm start) and the current ``controller.qp.H, g``
+    and rows, then
     solves that same full QP on a fresh dense ProxQP object (sizes and settings of
     ``controller.qp.qp``), timing only ``update`` (``init`` the first time) + ``solve``:
     the brief's lower bound, the ProxQP solve alone."""
@@ -210,16 +210,23 @@ class FullQPReplay:
     def __call__(self, *args, **kwargs):
         out = self._orig(*args, **kwargs)
         bound = dict(zip(self._params, args, strict=False), **kwargs)
-        l, u, lb, ub = bound["l"], bound["u"], bound["lb"], bound["ub"]
+        lb, ub = bound["lb"], bound["ub"]
         warm = bound.get("warm_x", args[4] if len(args) > 4 else None)
         cqp, qp = self.cqp, self._fresh
+        # the full QP of CondensedQP.solve: the state rows (braking rows included) and the
+        # terminal rows (unbounded when the step does not enforce them)
+        lt, ut = bound.get("lt"), bound.get("ut")
+        if lt is None:
+            lt, ut = np.full(cqp.nx, -1e20), np.full(cqp.nx, 1e20)
+        C = np.vstack([cqp.C_rows, cqp.C_term])
+        l, u = np.concatenate([bound["l"], lt]), np.concatenate([bound["u"], ut])
         c0 = time.thread_time()
         t0 = time.perf_counter()
         if not self._init:
-            qp.init(cqp.H, cqp.g, None, None, cqp.G, l, u, lb, ub)
+            qp.init(cqp.H, cqp.g, None, None, C, l, u, lb, ub)
             self._init = True
         else:
-            qp.update(H=cqp.H, g=cqp.g, C=cqp.G, l=l, u=u, l_box=lb, u_box=ub)
+            qp.update(H=cqp.H, g=cqp.g, C=C, l=l, u=u, l_box=lb, u_box=ub)
         qp.solve(warm, None, None)
         self.step_time += time.perf_counter() - t0
         self.step_cpu += time.thread_time() - c0
@@ -490,8 +497,7 @@ def markdown(hdr: dict, cfg: dict, results: list[dict], slope_rows: list[dict],
     if slope_rows:
         L.append("## Log-log slopes of the medians against Np")
         L.append("")
-        keys = ("linearize", "discretize", "qp_update", "qp_solve", "qp_alone", "output",
-                "total")
+        keys = ("model", "qp_update", "qp_solve", "qp_alone", "output", "total")
         L.append("| robot | ctrl | Np | " + " | ".join(keys) + " |")
         L.append("|---|---|---|" + "---|" * len(keys))
         for s in slope_rows:
@@ -589,7 +595,7 @@ def main(argv: list[str] | None = None) -> int:
     results: list[dict] = []
     wall0 = time.perf_counter()
     head = (f"{'robot':<11}{'ctrl':<9}{'Np':>4} {'total':>9} {'p99':>9} {'QP-alone':>9} "
-            f"{'ratio':>6} {'lin':>7} {'disc':>7} {'qp_upd':>8} {'qp_solve':>9} {'iters':>5}")
+            f"{'ratio':>6} {'model':>7} {'qp_upd':>8} {'qp_solve':>9} {'iters':>5}")
     print(head)
     for rname in robots:
         robot = aprmpc.load_robot(rname)
@@ -602,7 +608,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"{rname:<11}{ctrl:<9}{Np:>4} {r['total_us']['median']:>9.1f} "
                           f"{r['total_us']['p99']:>9.1f} {r['qp_alone_us']['median']:>9.1f} "
                           f"{r['ratio_total_to_qp_alone']:>6.2f} "
-                          f"{ph['linearize']['median']:>7.1f} {ph['discretize']['median']:>7.1f} "
+                          f"{ph['model']['median']:>7.1f} "
                           f"{ph['qp_update']['median']:>8.1f} {ph['qp_solve']['median']:>9.1f} "
                           f"{r['qp_iter_median']:>5.0f}", flush=True)
             else:
@@ -616,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in slope_rows:
             print(f"  {s['robot']:<11}{s['controller']:<8} qp_update {s['qp_update']:.2f}  "
                   f"qp_solve {s['qp_solve']:.2f}  QP-alone {s['qp_alone']:.2f}  "
-                  f"linearize {s['linearize']:.2f}  total {s['total']:.2f}")
+                  f"model {s['model']:.2f}  total {s['total']:.2f}")
     targets = check_targets(results, slope_rows)
     print_targets(targets)
     hdr["wall_time_s"] = round(time.perf_counter() - wall0, 1)

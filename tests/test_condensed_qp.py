@@ -95,12 +95,15 @@ def test_the_riccati_recursion_is_the_dense_solve(seed, n, Np):
     np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
 
 
-def test_a_stage_that_is_not_positive_definite_is_left_to_proxqp():
-    """R made indefinite: the recursion reports it (None) and the shortcut declines."""
+def test_an_indefinite_problem_is_left_to_proxqp():
+    """R made indefinite: the recursion reports it (None); H made indefinite: the shortcut
+    declines."""
     qp = _problem(0)
     qp.Rbar[:] = -1e3 * np.abs(qp.H).max() * np.eye(qp.n)
-    bounds = _loose(qp)
     assert qp.riccati() is None
+    qp = _problem(0)
+    qp.H = qp.H - 2.0 * np.abs(np.linalg.eigvalsh(qp.H)).max() * np.eye(qp.n)
+    bounds = _loose(qp)
     assert not qp._unconstrained(*bounds[:4], *bounds[4:])
 
 

@@ -69,8 +69,9 @@ class QPSettings:
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
     unconstrained_first : bool
-        Before any ProxQP solve, take the unconstrained minimiser ``−H⁻¹ g`` (by the
-        Riccati recursion over the stages, O(Np): :meth:`CondensedQP.riccati`) when it
+        Before any ProxQP solve, take the unconstrained minimiser ``−H⁻¹ g`` (compiled: by
+        the Riccati recursion over the stages, O(Np), :meth:`CondensedQP.riccati`; Python:
+        the Cholesky factor of ``H``) when it
         satisfies the input box and the terminal rows exactly and every state row within
         ``row_tol``: a convex QP's unconstrained minimiser that is feasible is its solution
         (exact, where ProxQP stops at ``eps_abs``). The compiled step then forms ``G``,
@@ -336,12 +337,21 @@ class CondensedQP:
         return x
 
     def _unconstrained(self, l, u, lb, ub, lt, ut) -> bool:
-        """The unconstrained minimiser (:meth:`riccati`) kept in :attr:`x` if it satisfies
-        ``lb ≤ x ≤ ub`` and ``lt ≤ C_f x ≤ ut`` exactly and every state row within
-        ``row_tol`` (the screened solution's test); False otherwise (also when the
-        recursion fails or ``x`` is not finite)."""
-        x = self.riccati()
-        if x is None or not bool(((x >= lb) & (x <= ub)).all()):
+        """The unconstrained minimiser kept in :attr:`x` if it satisfies ``lb ≤ x ≤ ub``
+        and ``lt ≤ C_f x ≤ ut`` exactly and every state row within ``row_tol`` (the
+        screened solution's test); False otherwise (also when ``H`` is not positive
+        definite or ``x`` is not finite).
+
+        Here by the Cholesky factor of the condensed ``H`` (two LAPACK calls: cheaper in
+        numpy than :meth:`riccati`'s loop over the stages); the compiled step uses the
+        recursion, so the parity tests of the two steps hold it against this independent
+        solve."""
+        try:
+            L = np.linalg.cholesky(self.H)
+        except np.linalg.LinAlgError:
+            return False
+        x = -cho_solve((L, True), self.g, check_finite=False)
+        if not bool(((x >= lb) & (x <= ub)).all()):
             return False
         if lt is not None:
             t = self.C_term @ x
