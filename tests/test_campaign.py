@@ -466,3 +466,25 @@ def test_part_table_counts_lost_runs_per_plant_part():
     line = next(r for r in part_table(rows, ["a"]).splitlines() if r.startswith("| a |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells == ["a", "1 / 1", "1 / 2", "1 / 1", "0 / 0", "1 / 2"]
+
+
+def test_paired_table_compares_the_same_scenarios():
+    """Wins count per scenario index (a failure is ∞, equal tails count half), the median
+    ratio only over scenarios both completed; scenarios only one controller ran are left
+    out."""
+    from aprmpc.campaign.scoreboard import paired, paired_table
+
+    def row(c, i, tail, status="complete"):
+        return {"controller": c, "arm": "x", "index": i, "status": status, "rmse_tail": tail}
+
+    rows = [row("a", 0, 1.0), row("b", 0, 2.0),          # a lower, ratio 0.5
+            row("a", 1, 3.0), row("b", 1, 1.0),          # b lower, ratio 3
+            row("a", 2, 1.0), row("b", 2, None, "lost"),  # a lower (b is ∞), no ratio
+            row("a", 3, None, "lost"), row("b", 3, None, "lost"),  # tie
+            row("a", 4, 1.0), row("b", 4, 1.0),          # tie, ratio 1
+            row("a", 5, 9.0)]                            # b never ran it
+    wins, ratio, n = paired(rows, "x", "a", "b")
+    assert n == 5 and wins == pytest.approx((1 + 0 + 1 + 0.5 + 0.5) / 5)
+    assert ratio == pytest.approx(1.0)  # median of 0.5, 3, 1
+    line = paired_table(rows, ["a", "b"], ["x"], name="a").splitlines()[-1]
+    assert line == "| x | 60 % · 1 |"

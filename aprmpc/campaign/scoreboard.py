@@ -100,6 +100,45 @@ def arm_table(rows: list[dict], controllers: list[str], arms: list[str]) -> str:
     return "\n".join(lines)
 
 
+def paired(rows: list[dict], arm: str, name: str, other: str) -> tuple[float, float, int]:
+    """The scenarios of ``arm`` run by both ``name`` and ``other`` (same ``index``: the same
+    plant, reference, disturbance and faults): the share in which ``name``'s tail RMSE is
+    lower (a failed run is ∞; equal tails, both failed included, count half), the median of
+    the ratio ``name / other`` over the scenarios both completed, and the number of
+    scenarios."""
+    tails: dict[tuple[str, int], float] = {}
+    for r in rows:
+        if r["arm"] == arm and r["controller"] in (name, other):
+            tails[(r["controller"], r["index"])] = _tail(r)
+    both = sorted({i for c, i in tails if c == name} & {i for c, i in tails if c == other})
+    if not both:
+        return math.nan, math.nan, 0
+    ours = np.array([tails[(name, i)] for i in both])
+    theirs = np.array([tails[(other, i)] for i in both])
+    wins = float(np.mean(np.where(ours == theirs, 0.5, ours < theirs)))
+    fin = np.isfinite(ours) & np.isfinite(theirs) & (theirs > 0)
+    ratio = float(np.median(ours[fin] / theirs[fin])) if fin.any() else math.nan
+    return wins, ratio, len(both)
+
+
+def paired_table(rows: list[dict], controllers: list[str], arms: list[str],
+                 name: str = "aprmpc") -> str:
+    """Markdown: per arm (rows) and other controller (columns), :func:`paired` of ``name``
+    against it as "share of scenarios with a lower tail RMSE · median ratio"."""
+    others = [c for c in controllers if c != name]
+    if name not in controllers or not others:
+        return f"{name} and at least one other controller are needed."
+    lines = ["| arm | " + " | ".join(others) + " |", "|" + "---|" * (len(others) + 1)]
+    for a in arms:
+        cells = []
+        for c in others:
+            wins, ratio, n = paired(rows, a, name, c)
+            cells.append("–" if n == 0 else
+                         f"{100 * wins:.0f} % · {'–' if math.isnan(ratio) else f'{ratio:.3g}'}")
+        lines.append(f"| {a} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def in_w_table(rows: list[dict], controllers: list[str], arms: list[str]) -> str:
     """Markdown: the runs inside APRMPC's W, per controller and arm."""
     lines = ["| controller | arm | runs inside W | not complete | NaN torques | exceptions "
@@ -387,6 +426,13 @@ def render(out: str | Path, figure_dir: str | Path | None = None,
         "## Tail RMSE per arm [rad]: median / 95th percentile (failed/runs)",
         "A failed run counts as an infinite tail RMSE.", arm_table(rows, controllers, arms),
         *([f"![{p.stem.replace('_', ' ')}]({figure_prefix}{p.name})" for p in figs]),
+        "## APRMPC against each controller, scenario by scenario",
+        "Every scenario (plant, reference, disturbance, faults: one seed) is run by every "
+        "controller. Per arm and controller: the share of the scenarios in which APRMPC's tail "
+        "RMSE is lower (a failed run is ∞; equal tails, both failed included, count half) · the "
+        "median of APRMPC's tail RMSE over the other's, over the scenarios both completed. The "
+        "medians above compare two distributions; this compares the runs themselves.",
+        paired_table(rows, controllers, arms),
         "## Runs inside APRMPC's W", in_w_table(rows, controllers, arms),
         "## Faults", fault_table(rows, controllers),
         "## Plant parts outside every W",
