@@ -326,3 +326,30 @@ def test_damaged_version_1_file_is_rejected_naming_it(tmp_path, case):
     with pytest.raises(RecordError) as info:
         load_record(path)
     assert str(path) in str(info.value)
+
+
+def test_ctrl_c_inside_a_zip_write_is_an_interrupt_and_leaves_no_file(tmp_path):
+    """Ctrl-C while np.savez has a zip member open makes the archive's close raise
+    ValueError during the interrupt's handling (a chunk write hit that way was reported as a
+    failed run, not an interrupted one): atomic_write re-raises the interrupt, and neither
+    the file nor its temporary exists. Without the interrupt the ValueError stays."""
+    from aprmpc.records.atomic import atomic_write
+
+    def write(fh, interrupt):
+        fh.write(b"PK partial")
+        try:
+            if interrupt:
+                raise KeyboardInterrupt
+        finally:  # zipfile.ZipFile.close with an open member (numpy's savez)
+            raise ValueError("Can't close the ZIP file while there is an open writing handle")
+
+    target = tmp_path / "chunk-000000.npz"
+    for interrupt, expected in ((True, KeyboardInterrupt), (False, ValueError)):
+        try:
+            atomic_write(target, lambda fh, i=interrupt: write(fh, i))
+        except BaseException as exc:  # KeyboardInterrupt is the point
+            caught = exc
+        else:
+            caught = None
+        assert type(caught) is expected, repr(caught)
+        assert list(tmp_path.iterdir()) == []

@@ -46,12 +46,28 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        interrupt = _interrupt(exc)
+        if interrupt is not None and interrupt is not exc:
+            # Ctrl-C inside the writer's own cleanup (a zip archive closed while its member
+            # was still open raises ValueError): the user's interrupt is what happened
+            raise interrupt from None
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def _interrupt(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt that ``exc`` was raised while handling, if any."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__context__
+    return None
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:
