@@ -194,8 +194,13 @@ void Condenser::matrices(const double* Ap, const double* Bp) {
 }
 
 void Condenser::vectors(const double* Ap, const double* Bp, const double* Dp, const double* e0) {
+  free_response(Ap, Dp, e0);
+  gradient(Ap, Bp);
+}
+
+void Condenser::free_response(const double* Ap, const double* Dp, const double* e0) {
   const int n = s.n, nx = s.nx, Np = s.Np, nr = s.nr;
-  const long sA = static_cast<long>(nx) * nx, sB = static_cast<long>(nx) * n;
+  const long sA = static_cast<long>(nx) * nx;
   double* Ep = E.data();
   // E_free, forward: E_i = A_i E_{i-1} + D_i
   gemv_n(nx, nx, Ap, nx, e0, Ep);
@@ -214,6 +219,12 @@ void Condenser::vectors(const double* Ap, const double* Bp, const double* Dp, co
     if (!s.braking) continue;
     for (int r = 0; r < n; ++r) er[nx + r] = s.brake_c[r] * e[r] + e[n + r];
   }
+}
+
+void Condenser::gradient(const double* Ap, const double* Bp) {
+  const int n = s.n, nx = s.nx, Np = s.Np;
+  const long sA = static_cast<long>(nx) * nx, sB = static_cast<long>(nx) * n;
+  const double* Ep = E.data();
   // backward: l_j = Q_j E_j + A_{j+1}' l_{j+1}, g_j = B_j' l_j
   double* lam = lam_.data();
   for (int j = Np - 1; j >= 0; --j) {

@@ -33,6 +33,10 @@ class Condenser {
   // before the measurement) and what needs e0 (E_free, E_rows, g: O(Np))
   void matrices(const double* A, const double* B);
   void vectors(const double* A, const double* B, const double* D, const double* e0);
+  // vectors = free_response (E_free, E_rows: the bounds need them) + gradient (g, from
+  // E_free: only ProxQP needs it)
+  void free_response(const double* A, const double* D, const double* e0);
+  void gradient(const double* A, const double* B);
   // C = [C_rows; C_term]: (Np nr + nx) x (Np n); stage i's rows i nr .. i nr + nx - 1 are G_i
   RowMat C;
   RowMat H;     // (Np n) x (Np n)

@@ -464,6 +464,7 @@ void Hotpath::prepare() {
 void Hotpath::ensure_matrices() {
   if (mats_ready_) return;
   cond_->matrices(tab_A(), tab_B());
+  cond_->gradient(tab_A(), tab_B());
   mats_ready_ = true;
 }
 
@@ -531,12 +532,13 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   // the Riccati gains, or with unconstrained_first off G, C, H; those only when ProxQP runs)
   const bool prepared = prepared_k_ == k && fresh == 0;
   if (prepared) ++prepared_steps;
-  cond_->vectors(A0, B0, D0, e0_.data());
-  if (qpconf_.unconstrained_first) {
+  cond_->free_response(A0, D0, e0_.data());
+  if (qpconf_.unconstrained_first) {  // g with G, C, H: only if ProxQP runs
     if (!prepared) gains_ok_ = cond_->gains(A0, B0, D0);
     mats_ready_ = false;
   } else {
     if (!prepared) cond_->matrices(A0, B0);
+    cond_->gradient(A0, B0);
     mats_ready_ = true;
   }
   prepared_k_ = -1;
@@ -589,8 +591,12 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   if (ok) {
     du0_ = xsol_.head(n);
     last_dU_v_ = xsol_;
-    cond_->response(A0, B0, xsol_.data(), Z_);
-    plan_E_v_ = Z_ + cond_->E;
+    if (used_unconstrained_) {  // its rollout is the plan
+      plan_E_v_ = Epred_;
+    } else {
+      cond_->response(A0, B0, xsol_.data(), Z_);
+      plan_E_v_ = Z_ + cond_->E;
+    }
     plan_age_ = 0;
     py::set_bool(info, NM.fallback, false);
     plan_end_v_ = plan_E_v_.row(Np - 1).transpose();
@@ -784,7 +790,8 @@ bool Hotpath::solve(int* iters) {
   // (last stage's rows, terminal rows, input box) first, its solution kept when it
   // satisfies every state row, else the full QP
   *iters = 0;
-  if (qpconf_.unconstrained_first && unconstrained()) return true;
+  used_unconstrained_ = qpconf_.unconstrained_first && unconstrained();
+  if (used_unconstrained_) return true;
   ensure_matrices();
   const int nr = nr_;
   const long m = static_cast<long>(Np_) * nr;

@@ -109,9 +109,10 @@ class Hotpath {
   std::unique_ptr<RowKernel> rowk_;
   std::unique_ptr<Condenser> cond_;
   std::unique_ptr<DenseQP> qp_red_, qp_full_, qp_soft_;
-  // QPSettings.unconstrained_first: cond_'s Riccati gains are valid; its G, C, H are this
-  // step's (formed only when ProxQP runs)
+  // QPSettings.unconstrained_first: cond_'s Riccati gains are valid; its G, C, H and g are
+  // this step's (formed only when ProxQP runs)
   bool gains_ok_ = false, mats_ready_ = false;
+  bool used_unconstrained_ = false;  // the last solve() kept the unconstrained minimiser
   long prepared_k_ = -1;  // the window prepare() computed for, -1: none
   int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)

@@ -280,12 +280,9 @@ class CondensedQP:
             ok, it = self._run(self.qp_reduced, 0, C, np.concatenate([l[-nr:], lt]),
                                np.concatenate([u[-nr:], ut]), lb, ub, warm_x)
             iters += it
-            if ok:
-                rows = G @ self.x
-                tol = self.row_tol
-                if bool(((rows >= l - tol) & (rows <= u + tol)).all()):
-                    self.used_full = False
-                    return True, iters
+            if ok and self._rows_inside(self.x, l, u):
+                self.used_full = False
+                return True, iters
         C = self._C_full
         C[: self.n_in] = G
         C[self.n_in :] = self.C_term
@@ -357,12 +354,16 @@ class CondensedQP:
             t = self.C_term @ x
             if not bool(((t >= lt) & (t <= ut)).all()):
                 return False
-        rows = self.C_rows @ x
-        tol = self.row_tol
-        if not bool(((rows >= l - tol) & (rows <= u + tol)).all()):
+        if not self._rows_inside(x, l, u):
             return False
         self.x = x
         return True
+
+    def _rows_inside(self, x: np.ndarray, l: np.ndarray, u: np.ndarray) -> bool:
+        """Every state row of the plan ``x`` within ``[l, u]`` up to ``row_tol``."""
+        rows = self.C_rows @ x
+        tol = self.row_tol
+        return bool(((rows >= l - tol) & (rows <= u + tol)).all())
 
     def _run(self, qp, which: int, C, l, u, lb, ub, warm_x) -> tuple[bool, int]:
         if not self._initialised[which]:
