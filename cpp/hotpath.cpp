@@ -26,6 +26,7 @@ Names::Names()
       w_exits(name("w_exits")), certificate_violations(name("certificate_violations")),
       base(name("base")), end(name("end")), ref_end(name("ref_end")), cap(name("cap")),
       computed(name("computed")), updates(name("updates")), changes(name("changes")),
+      guard_tripped_at(name("guard_tripped_at")),
       prepare(name("prepare")), grid_index(name("_grid_index")),
       safe_torque(name("_safe_torque")), copy(name("copy")) {}
 const Names& names() {
@@ -246,6 +247,11 @@ Hotpath::Hotpath(nb::dict d) {
     es.a_fast = f64(d, "est_a_fast");
     es.a_slow = f64(d, "est_a_slow");
     es.has_bias = has_bias_;
+    es.guard = flag(d, "est_guard");
+    es.guard_steps = static_cast<int>(i64(d, "est_guard_steps"));
+    es.guard_a = f64(d, "est_guard_a");
+    es.guard_rate = f64(d, "est_guard_rate");
+    es.guard_swing2 = f64(d, "est_guard_swing2");
     es.cols = ints(d, "est_cols");
     es.rest = ints(d, "est_rest");
     es.pi_all0 = vec(d, "est_pi_all0");
@@ -278,11 +284,15 @@ Hotpath::Hotpath(nb::dict d) {
     est_->updates = i64(d, "est_updates");
     est_->changes = i64(d, "est_changes");
     est_->hold = i64(d, "est_hold");
+    est_->guard = mat(d, "est_guard_state", 4, n);
+    est_->tripped_at = i64(d, "est_tripped_at");
+    tripped_seen_ = est_->tripped_at;
     est_theta_ = shared(d, "est_theta", es.p);
     est_P_ = shared(d, "est_P", static_cast<long>(es.p) * es.p);
     est_bstate_ = shared(d, "est_bstate", static_cast<long>(es.order) * n);
     est_pi_ = shared(d, "est_pi", pcs);
     est_resid_ = shared(d, "est_last_residual", n);
+    est_guard_ = shared(d, "est_guard_state", 4L * n);
     pi_tab_ = est_->pi;
   }
 
@@ -383,6 +393,11 @@ void Hotpath::mirror_estimator() {
   }
   MapM(est_bstate_.data(), e.s.order, n_) = e.bstate;
   MapV(est_resid_.data(), n_) = e.last_residual;
+  MapM(est_guard_.data(), 4, n_) = e.guard;
+  if (e.tripped_at != tripped_seen_) {
+    py::set_long(inertial_obj_.ptr(), N.guard_tripped_at, e.tripped_at);
+    tripped_seen_ = e.tripped_at;
+  }
   py::set_long(inertial_obj_.ptr(), N.updates, e.updates);
   if (e.changes != changes_seen_) {
     py::set_long(inertial_obj_.ptr(), N.changes, e.changes);

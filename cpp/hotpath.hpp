@@ -97,9 +97,9 @@ class Hotpath {
   nb::object last_tau_arr_, last_q_arr_, demand_arr_;
   double *tau_tmpl_p_ = nullptr, *last_tau_p_ = nullptr, *last_q_p_ = nullptr, *demand_p_ = nullptr;
   Arr last_dU_, plan_E_, plan_end_, accel_res_, timings_;
-  Arr est_theta_, est_P_, est_bstate_, est_pi_, est_resid_;
+  Arr est_theta_, est_P_, est_bstate_, est_pi_, est_resid_, est_guard_;
   TableArrays tab_;
-  long base_ = 0, end_ = 0, ref_end_ = 0, block_ = 0, r0_ = 0, changes_seen_ = 0;
+  long base_ = 0, end_ = 0, ref_end_ = 0, block_ = 0, r0_ = 0, changes_seen_ = 0, tripped_seen_ = -1;
   PyTypeObject* ndarray_type_ = nullptr;
 
   // ---- C++ state

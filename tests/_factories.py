@@ -42,6 +42,18 @@ def run_plant(controller: aprmpc.Controller, config: aprmpc.PlantConfig | None =
     return run(controller, aprmpc.Plant(controller.robot, config), duration, **kwargs)
 
 
+def elastic_config(robot: aprmpc.RobotModel, w_e: float, zeta: float, ratio: float
+                   ) -> aprmpc.PlantConfig:
+    """A plant whose every joint has a spring–damper between motor and link, as the
+    campaign samples it: locked-motor natural frequency ``w_e`` [rad/s] and damping ratio
+    ``zeta`` about the arm's effective joint inertia ``J``, motor inertia ``ratio · J``."""
+    from aprmpc.campaign.sampler import effective_inertia
+
+    J = effective_inertia(robot)
+    return aprmpc.PlantConfig(joint_stiffness=w_e**2 * J, joint_damping=2 * zeta * w_e * J,
+                              motor_inertia=ratio * J)
+
+
 def tail(record: aprmpc.RunRecord) -> np.ndarray:
     """Mask of the second half of a run (after the start-at-rest transient)."""
     return record.t >= 0.5 * (record.t[-1] + (record.t[1] - record.t[0]))

@@ -488,3 +488,18 @@ def test_paired_table_compares_the_same_scenarios():
     assert ratio == pytest.approx(1.0)  # median of 0.5, 3, 1
     line = paired_table(rows, ["a", "b"], ["x"], name="a").splitlines()[-1]
     assert line == "| x | 60 % · 1 |"
+
+
+def test_guard_table_counts_the_trips_and_the_elastic_runs():
+    """One line per controller whose guard tripped somewhere: trips / runs, trips on
+    elastic runs, the controller's elastic runs, the median trip time; none: one sentence."""
+    from aprmpc.campaign.scoreboard import guard_table
+
+    def row(c, off, structural=""):
+        return {"controller": c, "bias_off_at": off, "structural": structural}
+
+    rows = [row("a", 1.2, "elastic"), row("a", 1.5, "delay,elastic"), row("a", 3.0, "delay"),
+            row("a", None, "elastic"), row("a", None), row("b", None, "elastic")]
+    lines = guard_table(rows, ["a", "b"]).splitlines()
+    assert lines[2:] == ["| a | 3 / 5 | 2 | 3 | 1.50 |"]
+    assert guard_table([row("b", None)], ["b"]) == "The guard tripped in no run."

@@ -26,7 +26,7 @@ import weakref
 
 import numpy as np
 import pytest
-from _factories import random_stages
+from _factories import elastic_config, random_stages
 
 import aprmpc
 from aprmpc.control import hotpath
@@ -81,10 +81,13 @@ def _arm(arms, name):
 # ------------------------------------------------------------------------------ closed loop
 def _closed_loop(robot, backend, scenario, duration, reference=None, prepared=False,
                  **settings):
+    """``scenario``: a scenario's name, or a PlantConfig."""
     ref = reference or aprmpc.default_reference(robot)
     ctrl = aprmpc.APRMPC(robot, ref, TS, backend=backend, **settings)
     assert ctrl.backend == backend
-    plant = aprmpc.Plant(robot, aprmpc.make_scenario(scenario, robot, seed=0).config)
+    config = (scenario if isinstance(scenario, aprmpc.PlantConfig)
+              else aprmpc.make_scenario(scenario, robot, seed=0).config)
+    plant = aprmpc.Plant(robot, config)
     x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]), 0.0)
     taus, info, logs = [], [], []
     for k in range(round(duration / TS)):
@@ -131,6 +134,25 @@ def _assert_same_run(robot, scenario, duration, reference=None, **settings):
 def test_every_arm_steps_the_same_on_both_backends(ext, arms, name):
     """Every named arm, nominal plant, its default reference."""
     _assert_same_run(_arm(arms, name), "nominal", 0.6)
+
+
+@pytest.mark.parametrize("estimator", ["physical", "bias"])
+def test_the_bias_guard_trips_at_the_same_step_on_both_backends(ext, arms, estimator):
+    """An elastic UR5 whose bias rings: the guard trips (after 1.1–1.8 s) at the same update on
+    both backends, and the runs agree before and after it."""
+    robot = _arm(arms, "ur5")
+    cfg = elastic_config(robot, 30.5, 0.4, 0.72)
+    # a ringing loop solves soft QPs whose iteration counts depend on round-off: torques,
+    # statuses and flags are compared, not the counts (_assert_same_run compares them)
+    tp, ip, lp, cp = _closed_loop(robot, "python", cfg, 2.0, estimator=estimator)
+    tc, ic, lc, cc = _closed_loop(robot, "cpp", cfg, 2.0, estimator=estimator)
+    scale = np.maximum(1.0, np.abs(tp).max(axis=1))
+    assert float(np.max(np.abs(tp - tc).max(axis=1) / scale)) <= RTOL
+    assert [(s, f, t, w) for s, _, f, t, w in ip] == [(s, f, t, w) for s, _, f, t, w in ic]
+    assert [g["bias_on"] for g in lp] == [g["bias_on"] for g in lc]
+    assert 0 < cp.inertial.guard_tripped_at < 200
+    assert cc.inertial.guard_tripped_at == cp.inertial.guard_tripped_at
+    np.testing.assert_array_equal(cc.inertial.bias, 0.0)
 
 
 @pytest.mark.parametrize(("name", "scenario", "duration", "settings"), [

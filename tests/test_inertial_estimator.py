@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from _factories import TS, run_plant
+from _factories import TS, closed_loop, elastic_config, run_plant, tail
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import aprmpc
 from aprmpc.control.inertial_estimator import (
+    GUARD_SWING,
     BodyBlock,
     InertialEstimator,
     PayloadBlock,
@@ -244,3 +245,97 @@ def test_adaptation_beats_the_bias_alone_on_a_payload(three_link):
     w = (apr.t >= 3.0) & (apr.t < 5.0)
     after = [aprmpc.rmse(r.q_true[w], r.q_ref[w]) for r in (apr, ofm)]
     assert after[0] <= after[1]
+
+
+# ---------------------------------------------------------------- the bias guard
+def _drive(est, robot, disturbance, duration):
+    """Feed the estimator ``duration`` s of a held arm whose torque carries
+    ``disturbance(t)`` [N·m] beyond gravity (so the regression's residual is that
+    disturbance); the bias after every update, shape (K, nv)."""
+    q = robot.q_home
+    x = np.concatenate([q, np.zeros(robot.nv)])
+    g = robot.gravity(q)
+    out = []
+    for k in range(round(duration / TS)):
+        est.update(x, x, g + disturbance(k * TS))
+        out.append(est.bias.copy())
+    return np.array(out)
+
+
+def _square(robot, f, amp, t_end=np.inf):
+    bound = 0.2 * robot.tau_max
+    return lambda t: (amp * bound * np.sign(np.sin(2 * np.pi * f * t + 0.1))
+                      if t < t_end else np.zeros(robot.nv))
+
+
+def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link):
+    """A residual reversing at 10 Hz (a resonance, above the filter's 20 rad/s) swings the
+    bias through most of its bound: the guard trips once the condition has held for
+    ``guard_hold`` (1 s, plus the 0.25-s averages' rise), the bias is zero from then on
+    whatever comes; without the guard it keeps swinging."""
+    ring = _square(three_link, 10.0, 0.8)
+    est = _estimator(three_link, None)
+    b = _drive(est, three_link, ring, 3.0)
+    assert 1.0 / TS <= est.guard_tripped_at <= 1.5 / TS
+    assert np.all(b[est.guard_tripped_at:] == 0.0)
+    off = _estimator(three_link, None, bias_guard=False)
+    b_off = _drive(off, three_link, ring, 3.0)
+    assert off.guard_tripped_at == -1
+    bound = 0.2 * three_link.tau_max
+    swing = np.sqrt(np.mean(np.diff(b_off[100:], axis=0) ** 2, axis=0)) / bound
+    assert swing.max() > 2 * GUARD_SWING  # the input rings the bias: the test's premise
+
+
+@pytest.mark.parametrize("case", ["step", "slow sine", "short burst", "small noise"])
+def test_the_guard_leaves_a_bias_that_is_an_estimate(three_link, case):
+    """What a bias is for does not trip the guard: a constant torque from 0.5 s (a payload,
+    a torque loss); a 2.5-Hz sinusoid across the bound (its swings exceed ``GUARD_SWING``,
+    but it reverses below ``ω_b`` = 3.2 Hz: the rate test keeps it); the 10-Hz ringing of
+    the previous test for 0.5 s only (a fault's transient: with the 0.25-s averages' decay,
+    shorter than ``guard_hold``); white noise of 2 % of the bound (reversals at every
+    sample, small swings)."""
+    bound = 0.2 * three_link.tau_max
+    rng = np.random.default_rng(0)
+    dist = {
+        "step": lambda t: 0.8 * bound * (t >= 0.5),
+        "slow sine": lambda t: bound * np.sin(2 * np.pi * 2.5 * t),
+        "short burst": _square(three_link, 10.0, 0.8, t_end=0.5),
+        "small noise": lambda t: 0.02 * bound * rng.standard_normal(three_link.nv),
+    }[case]
+    est = _estimator(three_link, None)
+    b = _drive(est, three_link, dist, 4.0)
+    assert est.guard_tripped_at == -1
+    assert np.any(est.bias != 0.0) or case == "short burst"
+    if case == "slow sine":
+        swing = np.sqrt(np.mean(np.diff(b[100:], axis=0) ** 2, axis=0)) / bound
+        assert swing.max() > GUARD_SWING
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("arm", "elastic"), [("ur5", (30.5, 0.4, 0.72)),
+                                              ("panda", (48.0, 0.31, 0.72)),
+                                              ("three_link", (35.8, 0.17, 0.38))])
+def test_the_guard_stops_the_bias_ringing_with_an_elastic_joint(robots, arm, elastic):
+    """Elastic joints the model lacks (the campaign's elastic runs: UR5 148, Panda 120,
+    three-link 10): without the guard the bias loop rings and APRMPC's tail error is ≥ 3×
+    (UR5: ~100×) that of the MPC without a bias; with it the guard trips and APRMPC is
+    within 2× of that MPC. On the same arm without the spring (``disturbed``) the guard
+    does not trip."""
+    robot = robots[arm]
+    ref = aprmpc.default_reference(robot)
+    cfg = elastic_config(robot, *elastic)
+
+    def tail_rmse(name, **kw):
+        ctrl = aprmpc.make_controller(name, robot, ref, TS, **kw)
+        rec = run_plant(ctrl, cfg, duration=4.0)
+        e = (rec.q - rec.q_ref)[tail(rec)]
+        return float(np.sqrt(np.mean(e**2))), ctrl
+
+    guarded, ctrl = tail_rmse("aprmpc")
+    unguarded, _ = tail_rmse("aprmpc", bias_guard=False)
+    plain, _ = tail_rmse("mpc")
+    assert ctrl.inertial.guard_tripped_at > 0
+    assert unguarded >= 3.0 * plain
+    assert guarded <= 2.0 * plain
+    _, rec = closed_loop(robot, "aprmpc", "disturbed")
+    assert rec.extras["bias_on"].all()

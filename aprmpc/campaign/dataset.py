@@ -33,6 +33,7 @@ RUN_SCHEMA = pa.schema([
     ("violations_position", pa.int64()), ("violations_velocity", pa.int64()),
     ("violations_input", pa.int64()), ("nonfinite_torques", pa.int64()),
     ("fallbacks", pa.int64()), ("rejected_measurements", pa.int64()),
+    ("bias_off_at", pa.float64()),
     ("step_time_median_us", pa.float64()), ("step_time_p99_us", pa.float64()),
     ("wall_s", pa.float64()), ("finished_at", pa.float64()), ("worker", pa.string()),
     ("versions", pa.string()), ("spec_json", pa.string()),

@@ -206,6 +206,28 @@ def part_table(rows: list[dict], controllers: list[str]) -> str:
     return "\n".join(lines)
 
 
+def guard_table(rows: list[dict], controllers: list[str]) -> str:
+    """Markdown: per controller whose bias guard switched its bias off in some run
+    (``bias_off_at``), those runs, how many have an elastic joint (of the controller's
+    elastic runs), and the median time of the trip."""
+    lines = ["| controller | guard tripped | of them elastic | elastic runs | "
+             "trip time median [s] |", "|" + "---|" * 5]
+    for c in controllers:
+        rs = [r for r in rows if r["controller"] == c]
+        tripped = [r for r in rs if r.get("bias_off_at") is not None]
+        if not tripped:
+            continue
+
+        def elastic(r):
+            return "elastic" in (r.get("structural") or "").split(",")
+
+        lines.append(f"| {c} | {len(tripped)} / {len(rs)} | "
+                     f"{sum(1 for r in tripped if elastic(r))} | "
+                     f"{sum(1 for r in rs if elastic(r))} | "
+                     f"{_q([r['bias_off_at'] for r in tripped], 50):.2f} |")
+    return "\n".join(lines) if len(lines) > 2 else "The guard tripped in no run."
+
+
 def failure_table(rows: list[dict], limit: int = 12) -> str:
     """Markdown: the distinct failure messages (first line, 110 characters) and counts."""
     groups: dict[tuple, int] = defaultdict(int)
@@ -439,6 +461,11 @@ def render(out: str | Path, figure_dir: str | Path | None = None,
         f"Runs lost (not complete, or a tail RMSE above {LOST_RMSE:g} rad) among those whose "
         "plant has each part (a run may have several), and among those with none of them and "
         "no fault.", part_table(rows, controllers),
+        "## The bias guard",
+        "APRMPC's and offset-free MPC's bias is switched off for the rest of a run when it "
+        "rings at a resonance the model lacks (`bias_guard`, "
+        "aprmpc/control/inertial_estimator.py): the runs where that happened.",
+        guard_table(rows, controllers),
         "## Failures", failure_table(rows),
         "## Worst runs",
         "Each command reruns the run alone from its stored spec and writes a record for "

@@ -136,6 +136,14 @@ def _classify(status: str) -> tuple[str, str | None, float | None]:
     return "exception", f"{kind}: {msg}", t
 
 
+def _bias_off_at(record: RunRecord) -> float | None:
+    """When [s] the bias guard switched the bias off (None: it did not, or no bias)."""
+    on = record.extras.get("bias_on")
+    if on is None or bool(np.all(on)):
+        return None
+    return float(record.t[int(np.argmin(on))])
+
+
 def _metrics(record: RunRecord) -> dict:
     m = record.meta["metrics"]
     if m.get("samples", 0) < 2:
@@ -154,6 +162,7 @@ def _metrics(record: RunRecord) -> dict:
         "violations_input": int(det["input"]), "nonfinite_torques": int(m["nonfinite_torques"]),
         "fallbacks": int(np.sum(record.fallback)),
         "rejected_measurements": int(np.sum(~np.isfinite(x).all(axis=1))),
+        "bias_off_at": _bias_off_at(record),
         "step_time_median_us": st["median"], "step_time_p99_us": st["p99"],
     }
 

@@ -294,7 +294,7 @@ def spec(ctrl) -> dict:
 def _estimator_spec(est, Ts: float) -> dict:
     """The constants and the state of an :class:`InertialEstimator` (the state arrays are
     written in place by the C++ step)."""
-    from .inertial_estimator import FLOOR_RATIO, PayloadBlock
+    from .inertial_estimator import FLOOR_RATIO, GUARD_SWING, PayloadBlock
 
     block = est.block
     if est.last_residual.base is not None or not est.last_residual.flags.writeable:
@@ -317,6 +317,10 @@ def _estimator_spec(est, Ts: float) -> dict:
         "est_e_fast": float(est._e_fast), "est_e_slow": float(est._e_slow),
         "est_updates": int(est.updates), "est_changes": int(est.changes),
         "est_hold": int(est._hold),
+        "est_guard": bool(est.bias_guard), "est_guard_steps": int(est._guard_steps),
+        "est_guard_a": float(est._guard_a), "est_guard_rate": float(est._guard_rate),
+        "est_guard_swing2": GUARD_SWING**2, "est_guard_state": est._guard,
+        "est_tripped_at": int(est.guard_tripped_at),
     }
     if isinstance(block, PayloadBlock):
         d["est_map"], d["est_pi_nominal"] = _f(block.map), _f(block.pi_nominal)

@@ -35,6 +35,23 @@ group** (Vahidi, Stefanopoulou & Peng 2005): ``λ = 1 − T_s/T_π`` for the par
 keeps it positive definite), so a direction the reference does not excite does not wind
 up — the estimator is excitation aware: where ``Y`` carries no information the estimate
 and its covariance stay put. The bias is clipped to ``±b̄``.
+
+**The bias guard.** The bias closes a loop: it is fed back as a torque, and where the
+arm has dynamics the model lacks near the filter's bandwidth (an elastic joint: a spring
+between motor and link, a resonance of 5–15 Hz) that loop can lose its damping and ring —
+the bias then swings between its bounds at the resonance while the controller without a
+bias is stable (the campaign's elastic UR5 runs: tail error 0.1 rad with the bias, 1e-3
+without it). A filter of bandwidth ``ω_b`` passes little above ``ω_b``, so a bias that keeps
+changing direction faster than that with large swings is not an estimate but a
+resonance: when, for ``guard_hold`` seconds without a break, the rms change of a joint's
+bias per sample (averaged over ``GUARD_MEMORY`` = 0.25 s) exceeds ``GUARD_SWING`` = 10 % of
+its bound *and* its direction reverses at a rate above ``ω_b T_s/π`` per sample (a
+frequency above ``ω_b``), the guard trips: the bias of every joint is set to zero and
+stays off until ``reset()`` (the loops are coupled; switching one joint off left the next
+ringing). A fault's transient (a dropout, a torque spike, a NaN burst) swings the bias
+too, but for less than a second: with ``guard_hold`` = 0.25 s the guard tripped on such
+faults and cost up to 50× in tail error; at 1 s it tripped on none of 140 sampled
+runs without an elastic joint.
 """
 
 from __future__ import annotations
@@ -47,6 +64,11 @@ from ..model.inertial import N_PARAMS, CholeskyInertia, all_parameters, body_col
 #: the slow residual average of the change detection is kept below this multiple of the fast
 #: one (InertialEstimator._forgetting)
 FLOOR_RATIO = 4.0
+#: the bias guard (InertialEstimator, ``bias_guard``): the rms change of the bias per sample,
+#: as a share of its bound ``b̄``, above which the bias is swinging
+GUARD_SWING = 0.1
+#: and the memory [s] of its two averages (the swing and the rate of reversals)
+GUARD_MEMORY = 0.25
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -261,6 +283,10 @@ class InertialEstimator:
         ``ω_b`` [rad/s] of the bias filter.
     bias_order : {1, 2, 3}
         Order of the bias model (:func:`polynomial_filter`).
+    bias_guard : bool
+        Switch the bias off when it rings (module docstring, *the bias guard*).
+    guard_hold : float
+        How long [s] the guard's condition must hold before it trips.
     bias_bound : ndarray, shape (nv,)
         ``b̄`` [N·m].
     noise : ndarray, shape (nv,)
@@ -271,8 +297,8 @@ class InertialEstimator:
     def __init__(self, model: pin.Model, block: PayloadBlock | BodyBlock | None, Ts: float,
                  *, memory: float = 1.0, change_memory: float | None = None,
                  change_ratio: float = 25.0, change_hold: float = 0.5, bias: bool = True,
-                 bias_bandwidth: float = 20.0, bias_order: int = 2, bias_bound: np.ndarray,
-                 noise: np.ndarray) -> None:
+                 bias_bandwidth: float = 20.0, bias_order: int = 2, bias_guard: bool = True,
+                 guard_hold: float = 1.0, bias_bound: np.ndarray, noise: np.ndarray) -> None:
         self.model, self.data = model, model.createData()
         self.block = block
         n = model.nv
@@ -293,6 +319,13 @@ class InertialEstimator:
         self.bias_bandwidth = float(bias_bandwidth)
         self._F, self._L = polynomial_filter(Ts, bias_bandwidth, bias_order)
         self.bias_order = int(bias_order)
+        if not (np.isfinite(guard_hold) and guard_hold >= Ts):
+            raise ValueError(f"guard_hold must be >= Ts ({Ts} s), got {guard_hold}")
+        self.bias_guard = bool(bias_guard)
+        self.guard_hold = float(guard_hold)
+        self._guard_steps = max(1, round(guard_hold / Ts))
+        self._guard_a = min(1.0, Ts / GUARD_MEMORY)
+        self._guard_rate = bias_bandwidth * Ts / np.pi
         self._forget_slow = 1.0 / (1.0 - Ts / memory)
         cm = min(memory, 0.2) if change_memory is None else float(change_memory)
         if not (np.isfinite(cm) and Ts <= cm <= memory):
@@ -311,6 +344,10 @@ class InertialEstimator:
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
         self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
         self._bias = self._bstate[0]
+        # the guard: mean squared swing / b̄², reversal rate, last change, steps the
+        # condition has held (rows)
+        self._guard = np.zeros((4, self.n))
+        self.guard_tripped_at = -1  # the update that switched the bias off; -1: on
         self.P = self.P0.copy()
         self.updates = 0
         self.changes = 0
@@ -391,6 +428,19 @@ class InertialEstimator:
             return self._forget_fast
         return self._forget_slow
 
+    def _watch(self, db: np.ndarray) -> None:
+        """The bias guard's step with this sample's change ``db`` [N·m] of the bias."""
+        g, a = self._guard, self._guard_a
+        x = db / self.bias_bound
+        g[0] += a * (x * x - g[0])
+        g[1] += a * ((db * g[2] < 0.0) - g[1])
+        g[2] = db
+        ringing = (g[0] > GUARD_SWING**2) & (g[1] > self._guard_rate)
+        g[3] = np.where(ringing, g[3] + 1.0, 0.0)
+        if np.any(g[3] >= self._guard_steps):
+            self.guard_tripped_at = self.updates
+            self._bstate[:] = 0.0
+
     def update(self, x0: np.ndarray, x1: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """One step with the sample ``x0 → x1`` under torque ``tau`` [N·m]: RLS of the
         parameters (extended for nonlinear coordinates), then the bias.
@@ -430,17 +480,20 @@ class InertialEstimator:
             pi_old = self._pi
             self._refresh()
             y = tau - known - YS @ self._pi  # what the new parameters leave
-            if self.has_bias:
+            if self.has_bias and self.guard_tripped_at < 0:
                 # what the parameters now explain is no longer the bias's: hand it over
                 # at once, or bias and parameters would count it twice while the bias
                 # filter catches up
                 self._bstate[0] -= YS @ (self._pi - pi_old)
-        if self.has_bias:
+        if self.has_bias and self.guard_tripped_at < 0:
             st = self._bstate
+            b_old = st[0].copy()
             st[:] = self._F @ st  # the state at the middle of this sample
             e = y - st[0]
             st += np.multiply.outer(self._L, e)
             np.clip(st[0], -self.bias_bound, self.bias_bound, out=st[0])
+            if self.bias_guard:
+                self._watch(st[0] - b_old)
         self.updates += 1
         self.last_residual = resid
         return resid

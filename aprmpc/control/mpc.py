@@ -99,6 +99,12 @@ class MPCSettings:
         parabola (:func:`~aprmpc.control.inertial_estimator.polynomial_filter`).
     bias : bool
         Estimate the torque bias (with ``estimator="physical"``).
+    bias_guard : bool
+        Switch the bias off for the rest of the run when it rings at a resonance the model
+        lacks (an elastic joint; :mod:`~aprmpc.control.inertial_estimator`, *the bias
+        guard*).
+    bias_guard_hold : float
+        How long [s] the bias must ring before the guard trips.
     bias_bound : float
         Bound of the bias estimate, as a fraction of each torque limit.
     mass_prior : float
@@ -183,6 +189,8 @@ class MPCSettings:
     bias_bandwidth: float = 20.0
     bias_order: int = 2
     bias: bool = True
+    bias_guard: bool = True
+    bias_guard_hold: float = 1.0
     bias_bound: float = 0.25
     mass_prior: float = 0.5
     lam: float = 0.01
@@ -233,7 +241,8 @@ class MPCSettings:
                                                   and self.kf_bandwidth > 0):
             raise ValueError(f"kf_bandwidth must be > 0, got {self.kf_bandwidth}")
         for name in ("theta_radius", "x_scale_q", "x_scale_v", "u_scale",
-                     "param_memory", "change_memory", "bias_bandwidth", "certify_horizon",
+                     "param_memory", "change_memory", "bias_bandwidth", "bias_guard_hold",
+                     "certify_horizon",
                      "projection_blend", "terminal_position", "v_limit_share", "refresh_tol"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
@@ -756,7 +765,8 @@ class RobustAdaptiveMPC(Controller):
                 self.robot.model, block, self.Ts, memory=s.param_memory,
                 change_memory=min(s.change_memory, s.param_memory),
                 bias=s.bias or s.estimator == "bias", bias_bandwidth=s.bias_bandwidth,
-                bias_order=s.bias_order,
+                bias_order=s.bias_order, bias_guard=s.bias_guard,
+                guard_hold=max(s.bias_guard_hold, self.Ts),
                 bias_bound=self.bias_max, noise=Mii)
 
     def _body_length(self, j: int) -> float:
@@ -1038,7 +1048,8 @@ class RobustAdaptiveMPC(Controller):
     def log_fields(self) -> dict[str, np.ndarray]:
         """Per-step state for the run record: the one-step acceleration residual [rad/s²],
         whether it left W, the QP's terminal constraint, and the estimate — the bias
-        [N·m], the payload or link masses [kg] and the adapted bodies' parameters — or, with
+        [N·m] (and ``bias_on``: False once the bias guard has switched it off), the payload
+        or link masses [kg] and the adapted bodies' parameters — or, with
         the paper's law, its bias ``d̂`` and ``‖Θ̂ − Θ₀‖_F`` (``estimate_bias``,
         ``estimate_theta_norm``)."""
         out = {"accel_residual": self.last_accel_residual.copy(),
@@ -1049,6 +1060,8 @@ class RobustAdaptiveMPC(Controller):
             out["estimate_theta_norm"] = np.asarray(np.linalg.norm(est.theta - est.theta0))
         if self.inertial is not None:
             out["bias_estimate"] = self.inertial.bias.copy()
+            if self.inertial.has_bias:
+                out["bias_on"] = np.asarray(self.inertial.guard_tripped_at < 0)
             if self._adapt_ids:
                 out["param_estimate"] = self.inertial.pi.copy()
                 out["mass_estimate"] = self.inertial.masses()
