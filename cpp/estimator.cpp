@@ -50,8 +50,7 @@ Estimator::Estimator(const EstimatorSpec& spec, PyObject* nominal_model)
   sc_ = Vec::Ones(p);
   step_ = Vec::Zero(p);
   col_ = Vec::Zero(s.order);
-  b_old_ = Vec::Zero(n);
-  guard = RowMat::Zero(4, n);
+  guard = RowMat::Zero(3, n);
   for (size_t j = 0; j < s.rest.size(); ++j) rest_pi0_[j] = s.pi_all0[s.rest[j]];
   theta = Vec::Zero(p);
   P = RowMat::Zero(p, p);
@@ -196,7 +195,6 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
   }
   if (s.has_bias && tripped_at < 0) {
     const int o = s.order;
-    for (int i = 0; i < n; ++i) b_old_[i] = bstate(0, i);
     for (int c = 0; c < n; ++c) {  // st = F st, at the middle of this sample
       for (int r = 0; r < o; ++r) {
         double acc = 0.0;
@@ -219,14 +217,11 @@ void Estimator::watch() {  // InertialEstimator._watch
   const int n = s.n;
   bool trip = false;
   for (int i = 0; i < n; ++i) {
-    const double db = bstate(0, i) - b_old_[i];
-    const double x = db / s.bias_bound[i];
+    const double x = (bstate(0, i) - guard(2, i)) / std::max(s.bias_bound[i], 1e-300);
+    guard(2, i) = bstate(0, i);
     guard(0, i) += s.guard_a * (x * x - guard(0, i));
-    guard(1, i) += s.guard_a * ((db * guard(2, i) < 0.0 ? 1.0 : 0.0) - guard(1, i));
-    guard(2, i) = db;
-    const bool ringing = guard(0, i) > s.guard_swing2 && guard(1, i) > s.guard_rate;
-    guard(3, i) = ringing ? guard(3, i) + 1.0 : 0.0;
-    if (guard(3, i) >= s.guard_steps) trip = true;
+    guard(1, i) = guard(0, i) > s.guard_swing2 ? guard(1, i) + 1.0 : 0.0;
+    if (guard(1, i) >= s.guard_steps) trip = true;
   }
   if (trip) {
     tripped_at = updates;

@@ -20,11 +20,11 @@ struct EstimatorSpec {
   int n = 0, p = 0, order = 1, hold_steps = 1, block = 0;  // block: 0 none, 1 payload, 2 bodies
   double Ts = 0.01, forget_slow = 1, forget_fast = 1, change_ratio = 25, floor_ratio = 4, a_fast = 0, a_slow = 0;
   bool has_bias = true;
-  // the bias guard (InertialEstimator._watch): on, steps the condition must hold, the
-  // averages' factor, the reversal rate and the squared swing that trip it
+  // the bias guard (InertialEstimator._watch): on, samples the swing must last, the
+  // average's factor and the squared swing that trips it
   bool guard = false;
   int guard_steps = 1;
-  double guard_a = 0, guard_rate = 0, guard_swing2 = 0;
+  double guard_a = 0, guard_swing2 = 0;
   std::vector<int> cols, rest;  // regressor columns of the adapted bodies / of the others
   Vec pi_all0, R_diag, p0_diag, bias_bound;
   RowMat F;  // (order x order)
@@ -46,7 +46,7 @@ class Estimator {
   RowMat P, dpi, bstate;                  // bstate: (order, n); row 0 is the bias
   double e_fast = 0, e_slow = 0;
   long updates = 0, changes = 0, hold = 0;
-  RowMat guard;           // (4, n): mean squared swing / b̄², reversal rate, last change, run
+  RowMat guard;           // (3, n): mean squared change / b̄², samples above, last bias
   long tripped_at = -1;   // the update that switched the bias off (-1: on)
   // one update with the sample x0 -> x1 under tau (2n, 2n, n); sets last_residual (the
   // a-priori torque residual y - Y_S pi - b)
@@ -61,8 +61,7 @@ class Estimator {
   std::vector<int> piv_;
   RowMat Yfull_, YS_, H_, PH_, S_, G_;
   double forgetting(const Vec& y);
-  void watch();  // the bias guard's step with this sample's change bstate(0) - b_old_
-  Vec b_old_;
+  void watch();  // the bias guard's step with this update's bias
 };
 
 }  // namespace hp

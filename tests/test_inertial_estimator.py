@@ -268,47 +268,51 @@ def _square(robot, f, amp, t_end=np.inf):
                       if t < t_end else np.zeros(robot.nv))
 
 
+def _swing(b, bound):
+    """rms change of the bias per sample over a run's last 3 s, / its bound, per joint."""
+    return np.sqrt(np.mean(np.diff(b[-300:], axis=0) ** 2, axis=0)) / bound
+
+
 def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link):
-    """A residual reversing at 10 Hz (a resonance, above the filter's 20 rad/s) swings the
-    bias through most of its bound: the guard trips once the condition has held for
-    ``guard_hold`` (1 s, plus the 0.25-s averages' rise), the bias is zero from then on
-    whatever comes; without the guard it keeps swinging."""
-    ring = _square(three_link, 10.0, 0.8)
+    """A residual reversing at 10 Hz (a resonance, far above the filter's 20 rad/s) across
+    twice the bound swings the bias through its range: the guard trips once the swing has
+    held for ``guard_hold`` (1 s, plus the 0.25-s average's rise), the bias is zero from
+    then on whatever comes; without the guard it keeps swinging."""
+    ring = _square(three_link, 10.0, 2.0)
     est = _estimator(three_link, None)
     b = _drive(est, three_link, ring, 3.0)
     assert 1.0 / TS <= est.guard_tripped_at <= 1.5 / TS
     assert np.all(b[est.guard_tripped_at:] == 0.0)
     off = _estimator(three_link, None, bias_guard=False)
-    b_off = _drive(off, three_link, ring, 3.0)
+    b_off = _drive(off, three_link, ring, 4.0)
     assert off.guard_tripped_at == -1
-    bound = 0.2 * three_link.tau_max
-    swing = np.sqrt(np.mean(np.diff(b_off[100:], axis=0) ** 2, axis=0)) / bound
-    assert swing.max() > 2 * GUARD_SWING  # the input rings the bias: the test's premise
+    assert _swing(b_off, 0.2 * three_link.tau_max).max() > GUARD_SWING  # the premise
 
 
-@pytest.mark.parametrize("case", ["step", "slow sine", "short burst", "small noise"])
+@pytest.mark.parametrize("case", ["step", "sine", "short burst", "noise"])
 def test_the_guard_leaves_a_bias_that_is_an_estimate(three_link, case):
     """What a bias is for does not trip the guard: a constant torque from 0.5 s (a payload,
-    a torque loss); a 2.5-Hz sinusoid across the bound (its swings exceed ``GUARD_SWING``,
-    but it reverses below ``ω_b`` = 3.2 Hz: the rate test keeps it); the 10-Hz ringing of
-    the previous test for 0.5 s only (a fault's transient: with the 0.25-s averages' decay,
-    shorter than ``guard_hold``); white noise of 2 % of the bound (reversals at every
-    sample, small swings)."""
+    a torque loss); a 2.5-Hz sinusoid across the bound; the ringing of the previous test
+    for 0.5 s only (a fault's transient: with the 0.25-s average's decay, shorter than
+    ``guard_hold``); measurement noise as the finite-difference acceleration makes it
+    (differenced white noise) that swings the bias by 0.1–0.3 of its bound per sample, as
+    the noisy campaign runs did on which a 10 % threshold tripped."""
     bound = 0.2 * three_link.tau_max
     rng = np.random.default_rng(0)
+    w = rng.standard_normal((1000, three_link.nv))
     dist = {
         "step": lambda t: 0.8 * bound * (t >= 0.5),
-        "slow sine": lambda t: bound * np.sin(2 * np.pi * 2.5 * t),
-        "short burst": _square(three_link, 10.0, 0.8, t_end=0.5),
-        "small noise": lambda t: 0.02 * bound * rng.standard_normal(three_link.nv),
+        "sine": lambda t: bound * np.sin(2 * np.pi * 2.5 * t),
+        "short burst": _square(three_link, 10.0, 2.0, t_end=0.5),
+        "noise": lambda t: 0.8 * bound * (w[round(t / TS) + 1] - w[round(t / TS)]),
     }[case]
     est = _estimator(three_link, None)
     b = _drive(est, three_link, dist, 4.0)
     assert est.guard_tripped_at == -1
-    assert np.any(est.bias != 0.0) or case == "short burst"
-    if case == "slow sine":
-        swing = np.sqrt(np.mean(np.diff(b[100:], axis=0) ** 2, axis=0)) / bound
-        assert swing.max() > GUARD_SWING
+    if case == "noise":  # the premise: swings above the first version's threshold
+        assert np.all((_swing(b, bound) > 0.1) & (_swing(b, bound) < GUARD_SWING))
+    else:
+        assert case == "short burst" or np.any(est.bias != 0.0)
 
 
 @pytest.mark.slow

@@ -318,9 +318,8 @@ def _estimator_spec(est, Ts: float) -> dict:
         "est_updates": int(est.updates), "est_changes": int(est.changes),
         "est_hold": int(est._hold),
         "est_guard": bool(est.bias_guard), "est_guard_steps": int(est._guard_steps),
-        "est_guard_a": float(est._guard_a), "est_guard_rate": float(est._guard_rate),
-        "est_guard_swing2": GUARD_SWING**2, "est_guard_state": est._guard,
-        "est_tripped_at": int(est.guard_tripped_at),
+        "est_guard_a": float(est._guard_a), "est_guard_swing2": GUARD_SWING**2,
+        "est_guard_state": est._guard, "est_tripped_at": int(est.guard_tripped_at),
     }
     if isinstance(block, PayloadBlock):
         d["est_map"], d["est_pi_nominal"] = _f(block.map), _f(block.pi_nominal)

@@ -39,19 +39,21 @@ and its covariance stay put. The bias is clipped to ``±b̄``.
 **The bias guard.** The bias closes a loop: it is fed back as a torque, and where the
 arm has dynamics the model lacks near the filter's bandwidth (an elastic joint: a spring
 between motor and link, a resonance of 5–15 Hz) that loop can lose its damping and ring —
-the bias then swings between its bounds at the resonance while the controller without a
-bias is stable (the campaign's elastic UR5 runs: tail error 0.1 rad with the bias, 1e-3
-without it). A filter of bandwidth ``ω_b`` passes little above ``ω_b``, so a bias that keeps
-changing direction faster than that with large swings is not an estimate but a
-resonance: when, for ``guard_hold`` seconds without a break, the rms change of a joint's
-bias per sample (averaged over ``GUARD_MEMORY`` = 0.25 s) exceeds ``GUARD_SWING`` = 10 % of
-its bound *and* its direction reverses at a rate above ``ω_b T_s/π`` per sample (a
-frequency above ``ω_b``), the guard trips: the bias of every joint is set to zero and
-stays off until ``reset()`` (the loops are coupled; switching one joint off left the next
-ringing). A fault's transient (a dropout, a torque spike, a NaN burst) swings the bias
-too, but for less than a second: with ``guard_hold`` = 0.25 s the guard tripped on such
-faults and cost up to 50× in tail error; at 1 s it tripped on none of 140 sampled
-runs without an elastic joint.
+the bias then swings through its whole range every few samples while the controller
+without a bias is stable (the campaign's elastic UR5 runs: tail error 0.1 rad with the
+bias, 1e-3 without it). When, for ``guard_hold`` seconds without a break, the rms change of
+a joint's bias per sample (averaged over ``GUARD_MEMORY`` = 0.25 s) exceeds ``GUARD_SWING``
+= 30 % of its bound, the guard trips: the bias of every joint is set to zero and stays off
+until ``reset()`` (the loops are coupled; switching one joint off left the next ringing).
+A bias that stays within ``±b̄`` and changes by 0.3 b̄ per sample, rms, for a second
+oscillates at ``≳ 0.3·√2/(2π T_s)`` (7 Hz at 100 Hz), far above the filter's bandwidth
+(3 Hz): not an estimate. Measured on campaign runs (bias off, ad hoc): the ringing elastic
+runs swing 0.5–1.0 b̄ per sample from the first second on; the runs without an elastic
+joint on which a first version (10 % and reversals faster than ``ω_b``) had tripped, at
+most 0.26 (measurement noise through the finite-difference acceleration: ~0.2; a fault's
+transient: 0.15). That version tripped in 36 of the campaign's 1704 APRMPC and
+offset-free-MPC runs without an elastic joint and cost up to 190× in tail error there; a
+shorter hold (0.25 s) tripped on faults' transients.
 """
 
 from __future__ import annotations
@@ -65,9 +67,9 @@ from ..model.inertial import N_PARAMS, CholeskyInertia, all_parameters, body_col
 #: one (InertialEstimator._forgetting)
 FLOOR_RATIO = 4.0
 #: the bias guard (InertialEstimator, ``bias_guard``): the rms change of the bias per sample,
-#: as a share of its bound ``b̄``, above which the bias is swinging
-GUARD_SWING = 0.1
-#: and the memory [s] of its two averages (the swing and the rate of reversals)
+#: as a share of its bound ``b̄``, above which the bias is ringing
+GUARD_SWING = 0.3
+#: and the memory [s] of that rms
 GUARD_MEMORY = 0.25
 
 
@@ -325,7 +327,6 @@ class InertialEstimator:
         self.guard_hold = float(guard_hold)
         self._guard_steps = max(1, round(guard_hold / Ts))
         self._guard_a = min(1.0, Ts / GUARD_MEMORY)
-        self._guard_rate = bias_bandwidth * Ts / np.pi
         self._forget_slow = 1.0 / (1.0 - Ts / memory)
         cm = min(memory, 0.2) if change_memory is None else float(change_memory)
         if not (np.isfinite(cm) and Ts <= cm <= memory):
@@ -344,9 +345,9 @@ class InertialEstimator:
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
         self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
         self._bias = self._bstate[0]
-        # the guard: mean squared swing / b̄², reversal rate, last change, steps the
-        # condition has held (rows)
-        self._guard = np.zeros((4, self.n))
+        # the guard: mean squared change per sample / b̄², samples it has been above
+        # GUARD_SWING², the last bias (rows)
+        self._guard = np.zeros((3, self.n))
         self.guard_tripped_at = -1  # the update that switched the bias off; -1: on
         self.P = self.P0.copy()
         self.updates = 0
@@ -428,16 +429,16 @@ class InertialEstimator:
             return self._forget_fast
         return self._forget_slow
 
-    def _watch(self, db: np.ndarray) -> None:
-        """The bias guard's step with this sample's change ``db`` [N·m] of the bias."""
-        g, a = self._guard, self._guard_a
-        x = db / self.bias_bound
-        g[0] += a * (x * x - g[0])
-        g[1] += a * ((db * g[2] < 0.0) - g[1])
-        g[2] = db
-        ringing = (g[0] > GUARD_SWING**2) & (g[1] > self._guard_rate)
-        g[3] = np.where(ringing, g[3] + 1.0, 0.0)
-        if np.any(g[3] >= self._guard_steps):
+    def _watch(self) -> None:
+        """The bias guard's step with this update's bias (its change since the last update,
+        hand-over included; both within ``±b̄``, so one sample moves the average by at most
+        ``4 T_s/GUARD_MEMORY``)."""
+        g, b = self._guard, self._bstate[0]
+        x = (b - g[2]) / np.maximum(self.bias_bound, 1e-300)  # a zero bound: a bias that is 0
+        g[2] = b
+        g[0] += self._guard_a * (x * x - g[0])
+        g[1] = np.where(g[0] > GUARD_SWING**2, g[1] + 1.0, 0.0)
+        if np.any(g[1] >= self._guard_steps):
             self.guard_tripped_at = self.updates
             self._bstate[:] = 0.0
 
@@ -487,13 +488,12 @@ class InertialEstimator:
                 self._bstate[0] -= YS @ (self._pi - pi_old)
         if self.has_bias and self.guard_tripped_at < 0:
             st = self._bstate
-            b_old = st[0].copy()
             st[:] = self._F @ st  # the state at the middle of this sample
             e = y - st[0]
             st += np.multiply.outer(self._L, e)
             np.clip(st[0], -self.bias_bound, self.bias_bound, out=st[0])
             if self.bias_guard:
-                self._watch(st[0] - b_old)
+                self._watch()
         self.updates += 1
         self.last_residual = resid
         return resid
