@@ -122,6 +122,7 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
     }
   }
   double* b = bstate.data();  // row 0: the bias
+  const bool bias_on = s.has_bias && tripped_at < 0;  // InertialEstimator.bias_active
   for (int i = 0; i < n; ++i) last_residual[i] = y_[i] - b[i];
   if (p) {
     double* H = H_.data();
@@ -190,10 +191,10 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
         dacc += YS[i * pc + j] * (pi[j] - pi_old_[j]);
       }
       y_[i] = (tau[i] - known_[i]) - acc;
-      if (s.has_bias && tripped_at < 0) b[i] -= dacc;  // the hand-over: what the parameters now explain
+      if (bias_on) b[i] -= dacc;  // the hand-over: what the parameters now explain
     }
   }
-  if (s.has_bias && tripped_at < 0) {
+  if (bias_on) {
     const int o = s.order;
     for (int c = 0; c < n; ++c) {  // st = F st, at the middle of this sample
       for (int r = 0; r < o; ++r) {

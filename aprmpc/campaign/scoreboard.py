@@ -185,6 +185,11 @@ def fault_table(rows: list[dict], controllers: list[str]) -> str:
 LOST_RMSE = 0.1
 
 
+def _has_part(row: dict, part: str) -> bool:
+    """Whether the run's plant has ``part`` (a ``structural`` entry: delay, elastic, ...)."""
+    return part in (row.get("structural") or "").split(",")
+
+
 def part_table(rows: list[dict], controllers: list[str]) -> str:
     """Markdown: per controller, the runs lost (not complete, or a tail RMSE above
     ``LOST_RMSE``) with each plant part no box ``W`` describes (measurement delay, actuator
@@ -199,7 +204,7 @@ def part_table(rows: list[dict], controllers: list[str]) -> str:
 
     for c in controllers:
         rs = [r for r in rows if r["controller"] == c]
-        cells = [lost([r for r in rs if k in (r.get("structural") or "").split(",")])
+        cells = [lost([r for r in rs if _has_part(r, k)])
                  for k in parts]
         plain = [r for r in rs if not r.get("structural")]
         lines.append(f"| {c} | " + " | ".join(cells) + f" | {lost(plain)} |")
@@ -217,13 +222,9 @@ def guard_table(rows: list[dict], controllers: list[str]) -> str:
         tripped = [r for r in rs if r.get("bias_off_at") is not None]
         if not tripped:
             continue
-
-        def elastic(r):
-            return "elastic" in (r.get("structural") or "").split(",")
-
         lines.append(f"| {c} | {len(tripped)} / {len(rs)} | "
-                     f"{sum(1 for r in tripped if elastic(r))} | "
-                     f"{sum(1 for r in rs if elastic(r))} | "
+                     f"{sum(1 for r in tripped if _has_part(r, 'elastic'))} | "
+                     f"{sum(1 for r in rs if _has_part(r, 'elastic'))} | "
                      f"{_q([r['bias_off_at'] for r in tripped], 50):.2f} |")
     return "\n".join(lines) if len(lines) > 2 else "The guard tripped in no run."
 

@@ -376,6 +376,11 @@ class InertialEstimator:
         return self._bias
 
     @property
+    def bias_active(self) -> bool:
+        """Whether the bias is estimated (on, and not switched off by the guard)."""
+        return self.has_bias and self.guard_tripped_at < 0
+
+    @property
     def bias_rate(self) -> np.ndarray:
         """Estimated rate ``ḃ`` [N·m/s] of the bias, shape (nv,) (zeros for order 1)."""
         return self._bstate[1] if self.bias_order > 1 else np.zeros(self.n)
@@ -481,12 +486,12 @@ class InertialEstimator:
             pi_old = self._pi
             self._refresh()
             y = tau - known - YS @ self._pi  # what the new parameters leave
-            if self.has_bias and self.guard_tripped_at < 0:
+            if self.bias_active:
                 # what the parameters now explain is no longer the bias's: hand it over
                 # at once, or bias and parameters would count it twice while the bias
                 # filter catches up
                 self._bstate[0] -= YS @ (self._pi - pi_old)
-        if self.has_bias and self.guard_tripped_at < 0:
+        if self.bias_active:
             st = self._bstate
             st[:] = self._F @ st  # the state at the middle of this sample
             e = y - st[0]
