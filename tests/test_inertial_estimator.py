@@ -343,3 +343,14 @@ def test_the_guard_stops_the_bias_ringing_with_an_elastic_joint(robots, arm, ela
     assert guarded <= 2.0 * plain
     _, rec = closed_loop(robot, "aprmpc", "disturbed")
     assert rec.extras["bias_on"].all()
+
+
+@pytest.mark.parametrize("arm", list(aprmpc.KNOWN_ROBOTS))
+def test_the_guard_does_not_trip_on_a_disturbed_rigid_arm(arm):
+    """On every named arm's ``disturbed`` plant (rigid joints, payload, friction,
+    multi-sine disturbance) the bias is an estimate: the guard never trips in 3 s."""
+    robot = aprmpc.load_robot(arm)
+    ref = aprmpc.default_reference(robot)
+    rec = run_plant(aprmpc.APRMPC(robot, ref, TS),
+                    aprmpc.make_scenario("disturbed", robot, seed=0).config, duration=3.0)
+    assert rec.extras["bias_on"].all()

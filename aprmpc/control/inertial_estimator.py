@@ -40,14 +40,17 @@ and its covariance stay put. The bias is clipped to ``±b̄``.
 arm has dynamics the model lacks near the filter's bandwidth (an elastic joint: a spring
 between motor and link, a resonance of 5–15 Hz) that loop can lose its damping and ring —
 the bias then swings through its whole range every few samples while the controller
-without a bias is stable (the campaign's elastic UR5 runs: tail error 0.1 rad with the
-bias, 1e-3 without it). When, for ``guard_hold`` seconds without a break, the rms change of
-a joint's bias per sample (averaged over ``GUARD_MEMORY`` = 0.25 s) exceeds ``GUARD_SWING``
-= 30 % of its bound, the guard trips: the bias of every joint is set to zero and stays off
+without a bias is stable (ad hoc, the campaign's elastic UR5 runs: tail error 0.1 rad with
+the bias, 1e-3 without it). A loop that diverges before the bias rings is not caught
+(docs/ARCHITECTURE.md, *the bias guard*).
+
+When, for ``guard_hold`` seconds without a break, the rms change of a joint's bias per
+sample (averaged over ``GUARD_MEMORY`` = 0.25 s) exceeds ``GUARD_SWING`` = 30 % of its
+bound, the guard trips: the bias of every joint is set to zero and stays off
 until ``reset()`` (the loops are coupled; switching one joint off left the next ringing).
 A bias that stays within ``±b̄`` and changes by 0.3 b̄ per sample, rms, for a second
 oscillates at ``≳ 0.3·√2/(2π T_s)`` (7 Hz at 100 Hz), far above the filter's bandwidth
-(3 Hz): not an estimate. Measured on campaign runs (bias off, ad hoc): the ringing elastic
+(3 Hz): not an estimate. Measured ad hoc on campaign runs (bias off): the ringing elastic
 runs swing 0.5–1.0 b̄ per sample from the first second on; the runs without an elastic
 joint on which a first version (10 % and reversals faster than ``ω_b``) had tripped, at
 most 0.26 (measurement noise through the finite-difference acceleration: ~0.2; a fault's
