@@ -57,6 +57,8 @@ def plan_runs(spec: CampaignSpec, runs_per_arm: int | None = None) -> dict[str, 
                     s["declare_w"] = True
                 if spec.known_timing:
                     s["known_timing"] = True
+                if spec.known_noise:
+                    s["known_noise"] = True
                 if spec.lost_error > 0:  # a budget like max_wall_s: not part of the run id
                     s["lost_error"], s["lost_after"] = spec.lost_error, spec.lost_after
                 out[run_id(s)] = s

@@ -187,6 +187,13 @@ def told_timing(params: dict) -> dict:
                                                                              1.0))}
 
 
+def told_noise(params: dict) -> dict:
+    """The controller options of a ``known_noise`` campaign's run: its measurement noise
+    std, exactly (``sensor_noise_q`` [rad], ``sensor_noise_v`` [rad/s])."""
+    return {"sensor_noise_q": float(params["noise_q"]),
+            "sensor_noise_v": float(params["noise_v"])}
+
+
 def structural(params: dict) -> list[str]:
     """The run's parts that no box of accelerations W describes (a run with any of them is
     not inside W, :mod:`aprmpc.campaign.inside_w`): faults, delay, lag, elasticity,

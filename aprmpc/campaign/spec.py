@@ -16,6 +16,7 @@ A campaign file is TOML::
     lost_after = 1.0         # ... for this long [s] is stopped: status "lost" (0: never)
     declare_w = false        # true: APRMPC's W (w_bound) is each run's own disturbance bound
     known_timing = false     # true: every controller is told the run's delay and lag
+    known_noise = false      # true: every controller is told the run's sensor noise
 
     [controllers.aprmpc]     # keyword options of make_controller, per controller
     Np = 10
@@ -46,6 +47,10 @@ APRMPC's ``W``.
 delay (exactly, in samples) and its actuator time constant times the run's
 ``lag_model_factor`` (the researcher's estimate of their drive), which it compensates
 (:mod:`aprmpc.control.timing`); with false the controllers run without knowing them.
+
+``known_noise`` (default false): with true, every controller is told the run's measurement
+noise (``noise_q``, ``noise_v``: its sensors' data sheet) and filters its measurements by
+the state observer on its model (:mod:`aprmpc.control.observer`).
 """
 
 from __future__ import annotations
@@ -210,6 +215,8 @@ class CampaignSpec:
     known_timing : bool
         Tell every controller the run's measurement delay and actuator lag (module
         docstring).
+    known_noise : bool
+        Tell every controller the run's measurement noise (module docstring).
     lost_error, lost_after : float
         A run whose measured tracking error ``max_i |q_i − q_r,i|`` stays above
         ``lost_error`` [rad] for ``lost_after`` [s] is stopped and recorded as ``lost``
@@ -230,6 +237,7 @@ class CampaignSpec:
     max_wall_s: float = 60.0
     declare_w: bool = False
     known_timing: bool = False
+    known_noise: bool = False
     lost_error: float = 0.0
     lost_after: float = 1.0
     source: str = ""
@@ -243,8 +251,8 @@ class CampaignSpec:
         d.pop("source")
         d.pop("lost_error")  # a budget, like the run ids leave it out
         d.pop("lost_after")
-        for key in ("declare_w", "known_timing"):  # hashes of campaigns made before the
-            if not d[key]:                         # options are kept
+        for key in ("declare_w", "known_timing", "known_noise"):
+            if not d[key]:  # hashes of campaigns made before the options are kept
                 d.pop(key)
         text = json.dumps(d, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -279,8 +287,8 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
                          "controllers, scenario, faults")
     c = dict(data.get("campaign", {}))
     keys = {"name", "seed", "runs_per_arm", "duration", "Ts", "arms", "controllers",
-            "exclude_controllers", "max_wall_s", "declare_w", "known_timing", "lost_error",
-            "lost_after"}
+            "exclude_controllers", "max_wall_s", "declare_w", "known_timing", "known_noise",
+            "lost_error", "lost_after"}
     if set(c) - keys:
         raise ValueError(f"[campaign]: unknown key(s) {sorted(set(c) - keys)}; keys are "
                          f"{sorted(keys)}")
@@ -291,7 +299,7 @@ def parse_campaign(data: dict, source: str = "") -> CampaignSpec:
         controllers=_resolve_controllers(c.get("controllers", "all"),
                                          c.get("exclude_controllers", [])),
         max_wall_s=float(c.get("max_wall_s", 60.0)), source=source)
-    for key in ("declare_w", "known_timing"):
+    for key in ("declare_w", "known_timing", "known_noise"):
         flag = c.get(key, False)
         if not isinstance(flag, bool):
             raise ValueError(f"[campaign]: {key} must be true or false, got {flag!r}")

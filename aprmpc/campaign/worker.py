@@ -56,7 +56,7 @@ def canonical(obj: object) -> str:
 def run_id(spec: dict) -> str:
     """16-hex-digit id of a run: the hash of everything that defines it."""
     keys = ("arm", "controller", "options", "index", "duration", "Ts", "params")
-    for key in ("declare_w", "known_timing"):  # only when set: older ids are kept
+    for key in ("declare_w", "known_timing", "known_noise"):  # only when set: older ids kept
         if spec.get(key):
             keys += (key,)
     return hashlib.sha256(canonical({k: spec[k] for k in keys}).encode()).hexdigest()[:16]
@@ -191,6 +191,8 @@ def execute(spec: dict, *, record_predictions: bool = False) -> tuple[dict, RunR
         options = dict(spec.get("options", {}))
         if spec.get("known_timing"):  # the campaign's own options for a controller win
             options = {**sampler.told_timing(params), **options}
+        if spec.get("known_noise"):
+            options = {**sampler.told_noise(params), **options}
         aprmpc_options = dict(spec.get("aprmpc_options", {}))
         if spec.get("declare_w"):
             options = inside_w.declared_options(spec["controller"], options, bound)

@@ -22,16 +22,19 @@ class ComputedTorque(Controller):
         See :class:`~aprmpc.control.controller.Controller`.
     kp, kd : float or array_like, shape (nv,)
         Outer-loop gains [1/s², 1/s]; defaults 400 and 40 (critically damped, 20 rad/s).
-    measurement_delay, actuator_lag
-        Known timing to compensate (:class:`~aprmpc.control.controller.Controller`).
+    measurement_delay, actuator_lag, sensor_noise_q, sensor_noise_v
+        Known timing to compensate and sensor noise to filter
+        (:class:`~aprmpc.control.controller.Controller`).
     """
 
     name = "ctc"
 
     def __init__(self, robot, reference, Ts=0.01, *, kp=400.0, kd=40.0,
-                 measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0):
+                 measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0,
+                 sensor_noise_q=0.0, sensor_noise_v=0.0):
         super().__init__(robot, reference, Ts, measurement_delay=measurement_delay,
-                         actuator_lag=actuator_lag)
+                         actuator_lag=actuator_lag, sensor_noise_q=sensor_noise_q,
+                         sensor_noise_v=sensor_noise_v)
         self.kp = broadcast_vector(kp, self.nv, "kp")
         self.kd = broadcast_vector(kd, self.nv, "kd")
 

@@ -42,6 +42,7 @@ import numpy as np
 from ..exceptions import DimensionError, NonFiniteError, TimeOrderError
 from ..model.reference import Reference, ReferenceFn, as_reference
 from ..model.robot import RobotModel
+from .observer import StateObserver, check_sensor_noise
 from .timing import TimingCompensator
 
 
@@ -134,6 +135,10 @@ class Controller(ABC):
     actuator_lag : float or array_like, shape (nv,)
         Known first-order actuator time constant per joint [s]; compensated by inverting
         it (:mod:`~aprmpc.control.timing`). 0: none.
+    sensor_noise_q, sensor_noise_v : float or array_like, shape (nv,)
+        Std of the position [rad] and velocity [rad/s] measurement noise; when not zero the
+        control law gets the state of an observer on the controller's model instead of the
+        measurement (:mod:`~aprmpc.control.observer`). 0: none.
 
     Notes
     -----
@@ -146,7 +151,9 @@ class Controller(ABC):
     name = "controller"
 
     def __init__(self, robot: RobotModel, reference: Reference | ReferenceFn, Ts: float = 0.01,
-                 *, measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0):
+                 *, measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0,
+                 sensor_noise_q: float | np.ndarray = 0.0,
+                 sensor_noise_v: float | np.ndarray = 0.0):
         if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
             raise ValueError(f"Ts must be a positive number of seconds, got {Ts!r}")
         self.robot = robot
@@ -162,7 +169,9 @@ class Controller(ABC):
         self._plausible_hi = np.concatenate([np.where(np.isfinite(q_hi), q_hi, 1e3), v_hi])
         self._forget_steps()
         self.timing: TimingCompensator | None = None
+        self.observer: StateObserver | None = None
         self.set_timing(measurement_delay, actuator_lag)
+        self.set_observer(sensor_noise_q, sensor_noise_v)
 
     def set_timing(self, measurement_delay: int = 0,
                    actuator_lag: float | np.ndarray = 0.0) -> None:
@@ -173,6 +182,20 @@ class Controller(ABC):
         comp = TimingCompensator(self.robot, self.Ts, measurement_delay, actuator_lag,
                                  self.tau_max, getattr(self, "model", None))
         self.timing = comp if comp.active else None
+        if self.observer is not None:  # the observer's torque history follows the delay
+            self.set_observer(self.observer.noise_q, self.observer.noise_v)
+
+    def set_observer(self, sensor_noise_q: float | np.ndarray = 0.0,
+                     sensor_noise_v: float | np.ndarray = 0.0) -> None:
+        """Filter the measurement by a state observer on the controller's model from now on
+        (:mod:`~aprmpc.control.observer`), for sensors with noise std ``sensor_noise_q``
+        [rad], ``sensor_noise_v`` [rad/s] (both 0: none, the law gets the measurement).
+        Raises ``ValueError`` naming the argument."""
+        nq, nv = check_sensor_noise(sensor_noise_q, sensor_noise_v, self.nv)
+        delay = self.timing.delay if self.timing is not None else 0
+        obs = StateObserver(self._observer_model(), self.Ts, nq, nv, delay) \
+            if (nq.any() or nv.any()) else None
+        self.observer = obs
 
     def _forget_steps(self) -> None:
         self._step_last_t: float | None = None
@@ -185,6 +208,8 @@ class Controller(ABC):
         self._forget_steps()
         if self.timing is not None:
             self.timing.reset()
+        if self.observer is not None:
+            self.observer.reset()
 
     def prepare(self) -> None:
         """Work for the next step that needs no measurement, to call between steps (while
@@ -228,6 +253,9 @@ class Controller(ABC):
         info.repeated = False
         if np.all((x >= self._plausible_lo) & (x <= self._plausible_hi)):  # False for NaN too
             info.measurement_rejected = False
+            obs = self.observer
+            if obs is not None:
+                x = obs.update(x, self._model_torque_offset())
             if self.timing is not None:
                 x = self.timing.current_state(x)
             tau = self._step(t, x)
@@ -236,6 +264,8 @@ class Controller(ABC):
             if info.output_rejected:
                 tau = self._safe_torque(t)
         else:
+            if self.observer is not None:
+                self.observer.forget()
             self._on_rejected_measurement(t)
             info.measurement_rejected, info.output_rejected = True, False
             tau = self._safe_torque(t)
@@ -243,6 +273,8 @@ class Controller(ABC):
             tau, demand = self.timing.command(tau)
             if demand is not None:
                 info.demand = demand
+        if self.observer is not None:
+            self.observer.delivered(self.timing.delivered if self.timing is not None else tau)
         self._step_last_t = t
         self._step_last_tau = tau.copy()
         info.compute_time = time.perf_counter() - start
@@ -273,6 +305,16 @@ class Controller(ABC):
             g = np.zeros(self.nv)
         return self._clip(g)
 
+    def _observer_model(self):
+        """The Pinocchio model the observer integrates: ``self.model`` when the controller
+        has its own, else ``robot.model``."""
+        return getattr(self, "model", self.robot.model)
+
+    def _model_torque_offset(self) -> np.ndarray | None:
+        """Torque [N·m], shape (nv,), the controller's model adds to the delivered torque
+        to predict the plant (an estimated bias), for the observer; None: nothing."""
+        return None
+
     def _on_rejected_measurement(self, t: float) -> None:  # noqa: B027 (optional hook)
         """Hook: a measurement was rejected at ``t`` and :meth:`_step` is skipped.
         Controllers that pair consecutive steps (e.g. an estimator comparing the
@@ -288,6 +330,8 @@ class Controller(ABC):
         out = {"name": self.name, "Ts": self.Ts}
         if self.timing is not None:
             out["timing"] = self.timing.settings()
+        if self.observer is not None:
+            out["observer"] = self.observer.settings()
         return out
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:

@@ -196,12 +196,12 @@ def attach(ctrl) -> None:
 def bind_step(ctrl) -> None:
     """Instance attributes shadow the methods: one C++ call per step, no Python frame —
     unless the controller compensates timing, whose predictor and lag inverse are outside
-    the compiled step: then ``Controller.step`` wraps the C++ core. No-op without a hot
-    path."""
+    the compiled step, or an observer filters the measurement: then ``Controller.step``
+    wraps the C++ core. No-op without a hot path."""
     hp = getattr(ctrl, "_hotpath", None)
     if hp is None:
         return
-    if ctrl.timing is None:
+    if ctrl.timing is None and getattr(ctrl, "observer", None) is None:
         ctrl.step = hp.step
     else:
         ctrl.__dict__.pop("step", None)

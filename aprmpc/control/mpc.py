@@ -170,6 +170,10 @@ class MPCSettings:
     actuator_lag : float or array_like, shape (nv,)
         Known first-order actuator time constant per joint [s], compensated by inverting
         it (:mod:`~aprmpc.control.timing`).
+    sensor_noise_q, sensor_noise_v : float or array_like, shape (nv,)
+        Known std of the measurement noise in position [rad] and velocity [rad/s]: the QP
+        and the estimator get the state of an observer on the controller's (adapted) model
+        instead of the measurement (:mod:`~aprmpc.control.observer`). 0: none.
     backend : {"auto", "cpp", "python"}
         Where the control step runs: the compiled hot path (:mod:`~aprmpc.control.hotpath`,
         the same computation in one C++ call) or this module's Python step (the reference);
@@ -219,6 +223,8 @@ class MPCSettings:
     refresh_tol: float = 0.02
     measurement_delay: int = 0
     actuator_lag: float | np.ndarray = 0.0
+    sensor_noise_q: float | np.ndarray = 0.0
+    sensor_noise_v: float | np.ndarray = 0.0
     backend: str = "auto"
     qp: QPSettings | None = None
 
@@ -315,6 +321,7 @@ class RobustAdaptiveMPC(Controller):
         self.Np = Np
         self.model = robot.model.copy()  # the controller's own model (estimates go here)
         self.set_timing(s.measurement_delay, s.actuator_lag)
+        self.set_observer(s.sensor_noise_q, s.sensor_noise_v)
         q_start = self.reference(0.0)[0]
         self.M_start = robot.mass_matrix(q_start)
         Mii = np.diag(self.M_start)
@@ -413,6 +420,11 @@ class RobustAdaptiveMPC(Controller):
     def set_timing(self, measurement_delay: int = 0,
                    actuator_lag: float | np.ndarray = 0.0) -> None:
         super().set_timing(measurement_delay, actuator_lag)
+        hotpath.bind_step(self)
+
+    def set_observer(self, sensor_noise_q: float | np.ndarray = 0.0,
+                     sensor_noise_v: float | np.ndarray = 0.0) -> None:
+        super().set_observer(sensor_noise_q, sensor_noise_v)
         hotpath.bind_step(self)
 
     def _build(self, t0: float) -> None:
@@ -969,6 +981,23 @@ class RobustAdaptiveMPC(Controller):
         if inertial is None or not inertial.has_bias:
             return True
         return bool(np.all(np.abs(inertial.bias) <= self.bias_term))
+
+    def _observer_model(self):
+        """A copy of the controller's model that holds the current inertial estimate (the
+        controller's own is refreshed only past ``refresh_tol``)."""
+        self._obs_model = self.model.copy()
+        return self._obs_model
+
+    def _model_torque_offset(self) -> np.ndarray | None:
+        """The plant's torque is the delivered one minus the bias estimate
+        (:mod:`~aprmpc.control.inertial_estimator`); writes the current inertial estimate
+        into the observer's model."""
+        inertial = self.inertial
+        if inertial is None:
+            return None
+        if self._adapt_ids:
+            set_body_parameters(self._obs_model, self._adapt_ids, inertial.pi)
+        return -inertial.bias if inertial.has_bias else None
 
     def _push_estimate(self, k: int) -> None:
         """Bring the model rows up to the inertial estimate when it has moved by more than

@@ -29,17 +29,19 @@ class PID(Controller):
         Gains [N·m/rad, N·m/(rad·s), N·m·s/rad]; the paper's are 107, 50, 10.
     gravity_compensation : bool
         Add ``G(q)`` from the model.
-    measurement_delay, actuator_lag
-        Known timing to compensate (:class:`~aprmpc.control.controller.Controller`).
+    measurement_delay, actuator_lag, sensor_noise_q, sensor_noise_v
+        Known timing to compensate and sensor noise to filter
+        (:class:`~aprmpc.control.controller.Controller`).
     """
 
     name = "pid"
 
     def __init__(self, robot, reference, Ts=0.01, *, kp=107.0, ki=50.0, kd=10.0,
                  gravity_compensation=False, measurement_delay: int = 0,
-                 actuator_lag: float | np.ndarray = 0.0):
+                 actuator_lag: float | np.ndarray = 0.0, sensor_noise_q=0.0, sensor_noise_v=0.0):
         super().__init__(robot, reference, Ts, measurement_delay=measurement_delay,
-                         actuator_lag=actuator_lag)
+                         actuator_lag=actuator_lag, sensor_noise_q=sensor_noise_q,
+                         sensor_noise_v=sensor_noise_v)
         n = self.nv
         self.kp = broadcast_vector(kp, n, "kp")
         self.ki = broadcast_vector(ki, n, "ki")
@@ -91,7 +93,8 @@ class FairPID(PID):
     name = "pid-fair"
 
     def __init__(self, robot, reference, Ts=0.01, *, bandwidth=15.0,
-                 measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0):
+                 measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0,
+                 sensor_noise_q=0.0, sensor_noise_v=0.0):
         ref = reference
         from ..model.reference import as_reference
 
@@ -103,7 +106,8 @@ class FairPID(PID):
         self.bandwidth = w
         super().__init__(robot, reference, Ts, kp=3 * J * w**2, ki=J * w**3, kd=3 * J * w,
                          gravity_compensation=True, measurement_delay=measurement_delay,
-                         actuator_lag=actuator_lag)
+                         actuator_lag=actuator_lag, sensor_noise_q=sensor_noise_q,
+                         sensor_noise_v=sensor_noise_v)
 
     def settings(self):
         return {**super().settings(), "bandwidth": self.bandwidth}

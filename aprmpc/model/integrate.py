@@ -31,19 +31,35 @@ def rk4_sampler(model: pin.Model, compiled: bool = True):
     they are at each call), by the compiled plant integrator
     (``aprmpc._hotpath.PlantRK4``, the same arithmetic) when it is built and ``compiled``,
     else in Python. ``model`` must outlive the returned function (it holds a reference)."""
+    step = rk4_inplace(model, compiled)
+
+    def sample(x, tau, Ts, substeps=10):
+        out = np.array(x, dtype=float)
+        step(out, np.ascontiguousarray(tau, dtype=float), Ts, substeps)
+        return out
+
+    return sample
+
+
+def rk4_inplace(model: pin.Model, compiled: bool = True):
+    """``step(x, tau, Ts, substeps)``: :func:`rk4_sample` of ``model`` written into ``x``
+    (a contiguous float array, shape (2 nv,); ``tau`` contiguous, shape (nv,)), by the
+    compiled plant integrator when it is built and ``compiled``, else in Python."""
     from ..control import hotpath
 
     ext = hotpath.extension_for("auto" if compiled else "python")[0]
     n = model.nv
     if ext is None or model.nq != n:
         data = model.createData()
-        return lambda x, tau, Ts, substeps=10: rk4_sample(model, data, x, tau, Ts, substeps)
+
+        def step_py(x, tau, Ts, substeps, _keep=model):
+            x[:] = rk4_sample(model, data, x, tau, Ts, substeps)
+
+        return step_py
     z, zn = np.zeros(n), np.zeros((n, 0))
     integ = ext.PlantRK4(model, z, z, 1.0, zn, zn, zn, z, np.ones(n), z, z, z, np.ones(n))
 
-    def sample(x, tau, Ts, substeps=10, _keep=model):
-        q, v = np.array(x[:n], dtype=float), np.array(x[n:], dtype=float)
-        integ.rigid(0.0, q, v, np.ascontiguousarray(tau, dtype=float), Ts, substeps)
-        return np.concatenate([q, v])
+    def step(x, tau, Ts, substeps, _keep=model):
+        integ.rigid(0.0, x[:n], x[n:], tau, Ts, substeps)
 
-    return sample
+    return step
