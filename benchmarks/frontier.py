@@ -13,7 +13,13 @@ ctc       ``Kp = ω²``, ``Kd = 2ω`` (critically damped)
 pid-fair  ``bandwidth = ω`` (triple pole at −ω)
 ========= ==============================================================================
 
-(the paper's PID has fixed gains and is unstable on this arm). ``r_weight`` alone barely
+(the paper's PID has fixed gains and is unstable on this arm). A second path sweeps the same
+``ω`` with one setting held elsewhere, for the controllers that have one: the bias filter at
+its default bandwidth, ``bias_bandwidth = 20`` (APRMPC and offset-free MPC alike: on the
+first path a slow feedback loop also gets a slow bias, which then leaves friction and the
+link's mass error uncorrected), and computed torque underdamped, ``Kd = 1.4 ω`` (ζ = 0.7).
+A controller's frontier is the lower envelope of its points on both paths; dominance is
+checked against every APRMPC point. ``r_weight`` alone barely
 moves the MPCs: over a 0.1 s horizon their feedback is set by the terminal weight — the
 cost-to-go of the ancillary loop at ``kf_bandwidth`` — and the first-move gain of APRMPC's
 QP on the paper's arm was 1.17e4 N·m/rad at ``r_weight = 1e4`` and 1.07e4 at ``16`` (joint
@@ -27,7 +33,8 @@ smoothness. The whole-run IAFV is in the table too. For every point of every oth
 controller the script looks for an APRMPC point no worse in both (dominance) and prints
 the verdict.
 
-    python benchmarks/frontier.py                 # disturbed and payload_pickup, ~10 min
+    python benchmarks/frontier.py                 # disturbed, payload_pickup (also with
+                                                  # every controller told the sensor noise)
     python benchmarks/frontier.py --quick         # 4 bandwidths, 4 s runs
 
 Writes ``docs/FRONTIER.md``, ``docs/figures/frontier_<scenario>.png`` and
@@ -44,18 +51,34 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("aprmpc", "ofmpc", "mpc", "ctc", "pid-fair")
 BANDWIDTHS = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0, 12.0, 15.0, 20.0, 30.0, 50.0)
-SCENARIOS = ("disturbed", "payload_pickup")
+#: sections of the document: (scenario, every controller told the sensors' noise)
+SECTIONS = {"disturbed": ("disturbed", False), "payload_pickup": ("payload_pickup", False),
+            "payload_pickup_told": ("payload_pickup", True)}
 Q_WEIGHT = 1e4
 
 
-def knob(controller: str, w: float) -> dict:
-    """The controller's options at bandwidth ``w`` [rad/s]."""
+#: each controller's knob paths (the first is the docstring's table; the second, where there
+#: is one, keeps another of its settings elsewhere: the bias filter at its default bandwidth,
+#: computed torque underdamped)
+PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20"), "ofmpc": ("ω_b = ω", "ω_b = 20"), "mpc": ("",),
+         "ctc": ("ζ = 1", "ζ = 0.7"), "pid-fair": ("",)}
+BIAS_DEFAULT = 20.0  # MPCSettings.bias_bandwidth [rad/s]
+
+
+def knob(controller: str, w: float, path: str | None = None) -> dict:
+    """The controller's options at bandwidth ``w`` [rad/s] on knob path ``path`` (one of
+    ``PATHS[controller]``; None: the first)."""
+    paths = PATHS.get(controller, ())
+    if path is not None and path not in paths:
+        raise ValueError(f"{controller}: no knob path {path!r}; paths are {paths}")
+    second = path is not None and path == paths[-1] and len(paths) > 1
     if controller in ("aprmpc", "ofmpc"):
-        return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": w, "kf_bandwidth": w}
+        return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": BIAS_DEFAULT if second else w,
+                "kf_bandwidth": w}
     if controller == "mpc":
         return {"r_weight": Q_WEIGHT / w**4, "kf_bandwidth": w}
     if controller == "ctc":
-        return {"kp": w * w, "kd": 2.0 * w}
+        return {"kp": w * w, "kd": 2.0 * (0.7 if second else 1.0) * w}
     if controller == "pid-fair":
         return {"bandwidth": w}
     raise ValueError(f"no smoothness knob for controller {controller!r}")
@@ -71,13 +94,17 @@ def run_one(spec: dict) -> dict:
     robot = aprmpc.load_robot("three_link")
     ref = aprmpc.default_reference(robot)
     row = dict(spec)
+    config = aprmpc.make_scenario(spec["scenario"], robot, seed=0).config
+    told = (dict(sensor_noise_q=config.noise_q, sensor_noise_v=config.noise_v)
+            if spec.get("told") else {})
     try:
         ctrl = aprmpc.make_controller(spec["controller"], robot, ref, 0.01,
-                                      **knob(spec["controller"], spec["w"]))
+                                      **knob(spec["controller"], spec["w"], spec["path"]),
+                                      **told)
     except aprmpc.AprmpcError as exc:
         row.update(status="refused", error=str(exc))
         return row
-    plant = aprmpc.Plant(robot, aprmpc.make_scenario(spec["scenario"], robot, seed=0).config)
+    plant = aprmpc.Plant(robot, config)
     rec = aprmpc.run(ctrl, plant, spec["duration"])
     m = rec.meta["metrics"]
     term = ctrl.settings().get("terminal_status") if hasattr(ctrl, "terminal") else None
@@ -140,13 +167,17 @@ def _plot(rows: list[dict], scenario: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
-    for c in CONTROLLERS:
-        pts = sorted((r["iafv_tail"], r["rmse_tail"], r["w"]) for r in rows
-                     if r["controller"] == c and r["status"] == "complete")
-        if not pts:
-            continue
-        x, y, _ = zip(*pts, strict=True)
-        ax.plot(x, y, "o-", label=c, lw=2.2 if c == "aprmpc" else 1.2, ms=4)
+    for i, c in enumerate(CONTROLLERS):
+        for j, kp in enumerate(PATHS[c]):
+            pts = sorted((r["w"], r["iafv_tail"], r["rmse_tail"]) for r in rows
+                         if r["controller"] == c and r["path"] == kp
+                         and r["status"] == "complete")
+            if not pts:
+                continue
+            _, x, y = zip(*pts, strict=True)
+            ax.plot(x, y, "o-" if j == 0 else "s--", color=f"C{i}", ms=4 if j == 0 else 3,
+                    label=c + (f" ({kp})" if kp else ""),
+                    lw=2.2 if c == "aprmpc" else 1.2)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("IAFV over the tail [N·m]")
@@ -179,8 +210,11 @@ def main(argv: list[str] | None = None) -> int:
         doc = ROOT / "benchmarks" / "results" / "tmp_frontier_quick.md"
         fig_dir = ROOT / "benchmarks" / "results"
         js = ROOT / "benchmarks" / "results" / "tmp_frontier_quick.json"
-    specs = {f"{sc}-{c}-{w:g}": {"scenario": sc, "controller": c, "w": w, "duration": duration}
-             for sc in SCENARIOS for c in CONTROLLERS for w in ws}
+    specs = {f"{sec}-{c}-{path}-{w:g}": {"section": sec, "scenario": sc, "told": told,
+                                         "controller": c, "path": path, "w": w,
+                                         "duration": duration}
+             for sec, (sc, told) in SECTIONS.items() for c in CONTROLLERS
+             for path in PATHS[c] for w in ws}
     rows = list(map_runs(run_one, specs, workers=args.workers, schema=None,
                          desc="frontier").values())
     info = machine()
@@ -190,34 +224,43 @@ def main(argv: list[str] | None = None) -> int:
              "`benchmarks/frontier.py`'s docstring); tail = second half; both metrics over the "
              "tail.\n"]
     verdict = 0
-    for sc in SCENARIOS:
-        sub = sorted((r for r in rows if r["scenario"] == sc),
-                     key=lambda r: (CONTROLLERS.index(r["controller"]), r["w"]))
-        name = f"frontier_{sc}.png"
-        _plot(sub, sc, fig_dir / name)
+    for sec, (sc, told) in SECTIONS.items():
+        sub = sorted((r for r in rows if r["section"] == sec),
+                     key=lambda r: (CONTROLLERS.index(r["controller"]),
+                                    PATHS[r["controller"]].index(r["path"]), r["w"]))
+        name = f"frontier_{sec}.png"
+        title = sc + (", told the sensor noise" if told else "")
+        _plot(sub, title, fig_dir / name)
         bad = dominance(sub)
         verdict += len(bad)
         rel = Path("figures") / name if not args.quick else Path(name)
-        parts.append(f"\n## {sc}\n\n![frontier {sc}]({rel.as_posix()})\n")
+        parts.append(f"\n## {title}\n\n![frontier {sec}]({rel.as_posix()})\n")
+        if told:
+            parts.append("Every controller is told its sensors' noise (the scenario's 1e-5 "
+                         "rad, 1e-4 rad/s) and filters its measurements by the state observer "
+                         "on its own model (aprmpc/control/observer.py).\n")
         floor = reference_floor(sc, duration)
         parts.append(f"A perfect tracker's torque (the plant's inverse dynamics along the "
                      f"reference, sampled every 10 ms) has a tail IAFV of **{floor:.0f} N·m**; "
                      "what a controller adds is its reaction to what it cannot predict — "
                      "measurement noise, the plant's per-sample random torque "
                      f"({_random_torque(sc)}) — and its own transients.\n")
-        parts.append("| controller | ω [rad/s] | tail RMSE [rad] | tail IAFV [N·m] | "
-                     "whole-run IAFV [N·m] | terminal set |\n|---|---|---|---|---|---|")
+        parts.append("| controller | path | ω [rad/s] | tail RMSE [rad] | tail IAFV [N·m] | "
+                     "whole-run IAFV [N·m] | terminal set |\n|---|---|---|---|---|---|---|")
         for r in sub:
             if r["status"] != "complete":
-                parts.append(f"| {r['controller']} | {r['w']:g} | {r['status']} | | |")
+                parts.append(f"| {r['controller']} | {r['path']} | {r['w']:g} | {r['status']} "
+                             "| | | |")
                 continue
-            parts.append(f"| {r['controller']} | {r['w']:g} | {r['rmse_tail']:.3e} | "
-                         f"{r['iafv_tail']:.0f} | {r['iafv']:.0f} | {r.get('terminal', '–')} |")
+            parts.append(f"| {r['controller']} | {r['path']} | {r['w']:g} | "
+                         f"{r['rmse_tail']:.3e} | {r['iafv_tail']:.0f} | {r['iafv']:.0f} | "
+                         f"{r.get('terminal', '–')} |")
         if bad:
             parts.append("\n**Not dominated by APRMPC** (no APRMPC point at most as large in "
                          "both):\n")
-            parts += [f"- {r['controller']} at ω = {r['w']:g}: {r['rmse_tail']:.3e} rad, "
-                      f"{r['iafv_tail']:.0f} N·m" for r in bad]
+            parts += [f"- {r['controller']}{' (' + r['path'] + ')' if r['path'] else ''} at "
+                      f"ω = {r['w']:g}: {r['rmse_tail']:.3e} rad, {r['iafv_tail']:.0f} N·m"
+                      for r in bad]
         else:
             parts.append("\nEvery point of every other controller is dominated by an APRMPC "
                          "point (no worse in both).")

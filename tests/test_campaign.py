@@ -194,6 +194,31 @@ def test_known_timing_tells_every_controller_its_runs_delay_and_lag(three_link):
         assert "timing" not in rec.meta["controller_settings"]
 
 
+def test_known_noise_tells_every_controller_its_runs_sensor_noise(three_link):
+    """With known_noise each controller of a run is built with the run's measurement noise
+    (its record's settings say so; an observer filters), the runs have other ids than the
+    untold campaign's, and an untold run's controller has no observer."""
+    base = {"campaign": {"arms": ["three_link"], "duration": 0.2, "runs_per_arm": 1,
+                         "controllers": ["ctc", "aprmpc"]},
+            "scenario": {"noise_q": 2e-5, "noise_v": 3e-4}}
+    untold = spec.parse_campaign(base)
+    told = spec.parse_campaign({**base, "campaign": {**base["campaign"], "known_noise": True}})
+    assert told.spec_hash() != untold.spec_hash()
+    plans = {name: C.plan_runs(s) for name, s in (("untold", untold), ("told", told))}
+    assert not set(plans["untold"]) & set(plans["told"])
+    for sp in plans["told"].values():
+        row, rec = worker.execute(sp)
+        assert row["status"] == "complete", row
+        obs = rec.meta["controller_settings"]["observer"]
+        assert np.allclose(obs["sensor_noise_q"], 2e-5)
+        assert np.allclose(obs["sensor_noise_v"], 3e-4)
+    for sp in plans["untold"].values():
+        row, rec = worker.execute(sp)
+        assert "observer" not in rec.meta["controller_settings"]
+    with pytest.raises(ValueError, match="known_noise"):
+        spec.parse_campaign({"campaign": {"known_noise": "yes"}})
+
+
 @pytest.mark.parametrize("text, words", [
     ("[campaign]\ncontrollers = ['nope']", "unknown controller"),
     ("[scenario]\nmass = 1.0", "unknown dimension 'mass'"),

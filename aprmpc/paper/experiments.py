@@ -137,6 +137,8 @@ MPC_OPTIONS = {
     "refresh_tol": 0.02,
     "measurement_delay": 0,   # the paper's plant measures without delay
     "actuator_lag": 0.0,      # and its model has no actuator lag
+    "sensor_noise_q": 0.0,    # no sensor noise told (the paper's runs have none): no observer
+    "sensor_noise_v": 0.0,
 }
 #: The controllers built on MPC_OPTIONS, and what each changes. "aprmpc-paper" is APRMPC
 #: with the paper's eq.-16 law (the only estimator with a λ); "mpc" and "ofmpc" repeat what

@@ -108,6 +108,11 @@ class RunRecord:
         """True joint positions [rad], shape (N, nq)."""
         return self.x_true[:, : self.nq]
 
+    @property
+    def v_true(self) -> np.ndarray:
+        """True joint velocities [rad/s], shape (N, nv)."""
+        return self.x_true[:, self.nq :]
+
     def __len__(self) -> int:
         return len(self.t)
 
