@@ -46,6 +46,7 @@ nanobind_add_module(_hotpath NB_STATIC NOMINSIZE ${_nostrip}
   cpp/estimator.cpp   # RLS with variable forgetting, payload / log-Cholesky blocks, bias filter
   cpp/qp.cpp          # ProxQP dense objects (header-only ProxQP: its own TU)
   cpp/plant.cpp       # the plant's RK4 over one sample (the simulator's hot path)
+  cpp/observer.cpp    # the state observer's step (control/observer.py)
   cpp/dynamics.cpp    # Pinocchio: RNEA, ABA derivatives, inertias
   cpp/regressor.cpp   # Pinocchio: joint-torque regressor (not instantiated in libpinocchio)
   cpp/pin_bridge.cpp) # boost.python: the pinocchio::Model inside a Python pin.Model

@@ -5,6 +5,7 @@
 #include <proxsuite/config.hpp>
 
 #include "hotpath.hpp"
+#include "observer.hpp"
 #include "plant.hpp"
 
 namespace hp {
@@ -254,6 +255,28 @@ NB_MODULE(_hotpath, m) {
       .def("aug", &plant_aug, nb::arg("t"), nb::arg("y"), nb::arg("tau_cmd"),
            nb::arg("factor").none(), nb::arg("ext"), nb::arg("length"), nb::arg("steps"),
            nb::arg("delivered"));
+  using LongArr = nb::ndarray<long, nb::c_contig, nb::device::cpu>;
+  nb::class_<ObserverCore>(m, "ObserverCore")
+      .def("__init__",
+           [](ObserverCore* self, nb::handle model, int n, int G, double Ts, int substeps,
+              double forget, CArr L, CArr Sinv) {
+             if (n < 1 || G < 1 || L.size() != 4 * static_cast<size_t>(n) * (G + 1) ||
+                 Sinv.size() != 3 * static_cast<size_t>(n) * G)
+               throw std::invalid_argument("ObserverCore: L must hold 4 n (G + 1), Sinv 3 n G");
+             new (self) ObserverCore(model.ptr(), n, G, Ts, substeps, forget, L.data(),
+                                     Sinv.data());
+           },
+           nb::arg("model"), nb::arg("n"), nb::arg("G"), nb::arg("Ts"), nb::arg("substeps"),
+           nb::arg("forget"), nb::arg("L"), nb::arg("Sinv"))
+      .def("update",
+           [](ObserverCore& o, MArr x, CArr y, CArr tau, MArr N, LongArr idx) {
+             const size_t n = tau.size();
+             if (x.size() != 2 * n || y.size() != 2 * n || N.size() != 3 * n || idx.size() != n)
+               throw std::invalid_argument("ObserverCore.update: x, y (2n), tau (n), N (3n), "
+                                           "idx (n) expected");
+             o.update(x.data(), y.data(), tau.data(), N.data(), idx.data());
+           },
+           nb::arg("x"), nb::arg("y"), nb::arg("tau"), nb::arg("N"), nb::arg("idx"));
   nb::class_<Hotpath>(m, "Hotpath", nb::type_slots(hp_slots))
       .def(nb::init<nb::dict>(), nb::arg("spec"))
       .def("step", &Hotpath::step, nb::arg("t"), nb::arg("x"))

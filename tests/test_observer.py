@@ -238,3 +238,23 @@ def test_the_prediction_carries_the_bias_estimate_with_the_plants_sign(three_lin
         run_plant(ctrl, cfg, 3.0)
         med[sign] = np.median(np.array(seen["accel"])[150:])
     assert med[1.0] < med[0.0] < med[-1.0]
+
+
+def test_the_compiled_update_is_the_python_update(ur5):
+    """The C++ observer step (ObserverCore) does the Python reference's arithmetic: the same
+    torques, bit for bit, on the payload pick-up with a measurement delay."""
+    if aprmpc.control.hotpath.extension()[0] is None:
+        pytest.skip("compiled hot path not built")
+    cfg = dataclasses.replace(aprmpc.make_scenario("payload_pickup", ur5, seed=0).config,
+                              measurement_delay=1)
+    ref = aprmpc.default_reference(ur5)
+    us = []
+    for compiled in (False, True):
+        ctrl = aprmpc.make_controller("aprmpc", ur5, ref, TS, measurement_delay=1,
+                                      sensor_noise_q=NOISE_Q, sensor_noise_v=NOISE_V)
+        obs = ctrl.observer
+        ctrl.observer = StateObserver(ctrl._obs_model, TS, obs.noise_q, obs.noise_v,
+                                      obs.delay, compiled=compiled)
+        assert (ctrl.observer._core is not None) == compiled
+        us.append(aprmpc.run(ctrl, aprmpc.Plant(ur5, cfg), 4.0).u)
+    assert np.array_equal(us[0], us[1])

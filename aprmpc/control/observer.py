@@ -2,16 +2,17 @@
 
 Every control law of the toolkit feeds the measured state straight back: measurement noise
 ``σ_q`` [rad], ``σ_v`` [rad/s] becomes torque noise of the size of the feedback gain times
-the noise, which the arm does not need (on the paper's arm with a 3-kg payload and 1e-4
-rad/s of velocity noise, ~60 % of APRMPC's tail IAFV; benchmarks/adaptation.py). When the
+the noise, which the arm does not need (on the paper's arm with a 3-kg payload picked up and
+1e-5 rad, 1e-4 rad/s of noise, APRMPC's tail IAFV is 1191 N·m, 486 without the noise: ad
+hoc runs of benchmarks/adaptation.py's scenario). When the
 controller is told its sensors' noise (``sensor_noise_q``, ``sensor_noise_v`` of every
 controller), :class:`StateObserver` replaces the measurement by a filtered state:
 
 * **prediction** — the last estimate ``x̂`` integrated one sample by the controller's model
-  (RK4 on ABA, :func:`~aprmpc.model.integrate.rk4_sampler`) under the torque the actuators
-  delivered over that sample, plus the controller's torque bias estimate when it has one
-  (:meth:`~aprmpc.control.controller.Controller._model_torque_offset`): an adapted model
-  predicts with its estimate;
+  (one RK4 step on ABA, :func:`~aprmpc.model.integrate.rk4_inplace`) under the torque
+  the actuators delivered over that sample, plus the controller's torque bias estimate
+  when it has one (:meth:`~aprmpc.control.controller.Controller._model_torque_offset`):
+  an adapted model predicts with its estimate;
 * **correction** — per joint, the steady-state Kalman gain ``L`` (2×2) of a double
   integrator whose acceleration the model misses by white noise of std ``σ_a``, measured
   in position and velocity with std ``σ_q``, ``σ_v``: ``x̂ = x⁻ + L (y − x⁻)``;
@@ -24,8 +25,18 @@ controller), :class:`StateObserver` replaces the measurement by a filtered state
   a jump — gets its measurement, ``L = I``, until the running mean is consistent again.
   A model that predicts well is trusted (heavy filtering); one that does not — an
   unestimated payload, a fault, a disturbance the bias has not caught yet — gives large
-  innovations, ``σ_a`` rises and ``L → I``: the measurement passes through. The filter
-  never trusts the model more than ``accel_min`` [rad/s²] allows.
+  innovations, ``σ_a`` rises and the velocity gain goes to 1 (the measured velocity passes
+  through; the position then follows the measured velocities and positions, not the
+  model). The filter never trusts the model more than ``accel_min`` [rad/s²] allows.
+
+The update runs in C++ when the extension is built (``aprmpc._hotpath.ObserverCore``, the
+same arithmetic: bit-identical torques, ``tests/test_observer.py``), else in Python.
+
+The law and, in an MPC, the inertial estimator both get the filtered state (tried ad hoc on
+the payload pick-up with an earlier version of the σ_a rule: the estimator regressing on
+the raw measurements left a tail IAFV of 757 N·m, on the filtered states 587, tail error
+3.6e-6 and 3.9e-6 rad). The gains are those of independent double integrators, not of the
+arm's coupled dynamics; σ_a is read from the data, not proven.
 
 With a measurement delay of ``d`` samples the observer filters the delayed measurement
 stream (the torque of the sample that ended at the measurement is ``d + 1`` steps old); the
@@ -125,12 +136,16 @@ class StateObserver:
         Memory [s] of the squared innovation's running mean.
     substeps : int
         RK4 substeps of the prediction.
+    compiled : bool
+        Run the update in C++ (``aprmpc._hotpath.ObserverCore``, the same arithmetic) when
+        the extension is built, else in Python.
     """
 
     def __init__(self, model, Ts: float, noise_q: np.ndarray, noise_v: np.ndarray,
                  measurement_delay: int = 0, *, accel_min: float = 1e-3, memory: float = 0.2,
-                 substeps: int = 1) -> None:
+                 substeps: int = 1, compiled: bool = True) -> None:
         from ..model.integrate import rk4_inplace
+        from . import hotpath
 
         for name, val in (("accel_min", accel_min), ("memory", memory)):
             if not (np.isfinite(val) and val > 0):
@@ -161,6 +176,14 @@ class StateObserver:
         self._forget = 1.0 - np.exp(-self.Ts / memory)
         self._tau = np.zeros(n)
         self._prod = np.zeros((n, 3))
+        self._idx = np.zeros(n, dtype=np.int64)
+        ext = hotpath.extension_for("auto" if compiled else "python")[0]
+        self._core = None
+        if ext is not None and hasattr(ext, "ObserverCore") and model.nq == n:
+            self._core = ext.ObserverCore(model, n, _GRID, self.Ts, self.substeps,
+                                          self._forget, np.ascontiguousarray(self._L),
+                                          np.ascontiguousarray(self._Sinv))
+            self._model = model  # the core holds a pointer into it
         self.reset()
 
     @property
@@ -177,8 +200,17 @@ class StateObserver:
         self._N = np.zeros((self.n, 3))  # running mean of ν νᵀ: qq, qv, vv
         self._N[:, 0] = 2.0 * self.noise_q**2
         self._N[:, 2] = 2.0 * self.noise_v**2
-        self.accel = np.full(self.n, self.accel_grid[-1])
-        self.passed = np.zeros(self.n, dtype=bool)
+        self._idx[:] = _GRID - 1
+
+    @property
+    def accel(self) -> np.ndarray:
+        """The model error std σ_a [rad/s²] of the last update, shape (nv,)."""
+        return self.accel_grid[np.minimum(self._idx, _GRID - 1)]
+
+    @property
+    def passed(self) -> np.ndarray:
+        """Joints whose measurement the last update passed through, shape (nv,)."""
+        return self._idx == _GRID
 
     def update(self, y: np.ndarray, offset: np.ndarray | None) -> np.ndarray:
         """The filtered state, shape (2 nv,), from the measurement ``y`` (finite); ``offset``
@@ -194,6 +226,9 @@ class StateObserver:
         else:
             np.add(tq[0], offset, out=tau)
         xp = self.estimate
+        if self._core is not None:
+            self._core.update(xp, np.ascontiguousarray(y, dtype=float), tau, self._N, self._idx)
+            return xp.copy()
         self._predict(xp, tau, self.Ts, self.substeps)
         nu = y - xp
         nq, nvel = nu[:n], nu[n:]
@@ -205,8 +240,7 @@ class StateObserver:
         nis = self._Sinv @ N[:, :, None]  # (n, G, 1): tr(S⁻¹ N) per table entry
         bad = nis[:, :, 0] > 2.0  # NIS falls with σ_a: the first entries are too small
         idx = bad.sum(axis=1)     # _GRID (pass-through) where even the largest is too small
-        self.passed = idx == _GRID
-        self.accel = self.accel_grid[np.minimum(idx, _GRID - 1)]
+        self._idx[:] = idx
         lqq, lqv, lvq, lvv = self._L[:, self._offsets + idx]
         xp[:n] += lqq * nq + lqv * nvel
         xp[n:] += lvq * nq + lvv * nvel
