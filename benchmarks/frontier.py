@@ -71,7 +71,7 @@ def knob(controller: str, w: float, path: str | None = None) -> dict:
     paths = PATHS.get(controller, ())
     if path is not None and path not in paths:
         raise ValueError(f"{controller}: no knob path {path!r}; paths are {paths}")
-    second = path is not None and path == paths[-1] and len(paths) > 1
+    second = path is not None and paths.index(path) == 1
     if controller in ("aprmpc", "ofmpc"):
         return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": BIAS_DEFAULT if second else w,
                 "kf_bandwidth": w}

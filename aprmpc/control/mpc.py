@@ -406,6 +406,7 @@ class RobustAdaptiveMPC(Controller):
         self.w_exits = 0
         self.certificate_violations = 0
         self._pi_tab = self.inertial.pi.copy() if self.inertial is not None else None
+        self._obs_pi = None  # the estimate last written into the observer's model
         if self._adapt_ids:
             scale = self.inertial.block.mass_scale
             ell = np.array([self._body_length(j) for j in self._adapt_ids])
@@ -995,8 +996,10 @@ class RobustAdaptiveMPC(Controller):
         inertial = self.inertial
         if inertial is None:
             return None
-        if self._adapt_ids:
-            set_body_parameters(self._obs_model, self._adapt_ids, inertial.pi)
+        pi = inertial.pi
+        if self._adapt_ids and not np.array_equal(pi, self._obs_pi):
+            set_body_parameters(self._obs_model, self._adapt_ids, pi)
+            self._obs_pi = pi.copy()
         return -inertial.bias if inertial.has_bias else None
 
     def _push_estimate(self, k: int) -> None:

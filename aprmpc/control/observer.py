@@ -150,7 +150,6 @@ class StateObserver:
         for name, val in (("accel_min", accel_min), ("memory", memory)):
             if not (np.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be > 0, got {val}")
-        self._predict = rk4_inplace(model)
         self.Ts = float(Ts)
         self.noise_q = np.asarray(noise_q, dtype=float)
         self.noise_v = np.asarray(noise_v, dtype=float)
@@ -184,12 +183,9 @@ class StateObserver:
                                           self._forget, np.ascontiguousarray(self._L),
                                           np.ascontiguousarray(self._Sinv))
             self._model = model  # the core holds a pointer into it
+        else:
+            self._predict = rk4_inplace(model)
         self.reset()
-
-    @property
-    def active(self) -> bool:
-        """Whether any joint's measurement is noisy (else the observer is not used)."""
-        return bool(self._on.any())
 
     def reset(self) -> None:
         """Forget the estimate and the torque history (a new run)."""
