@@ -28,7 +28,9 @@ Names::Names()
       computed(name("computed")), updates(name("updates")), changes(name("changes")),
       guard_tripped_at(name("guard_tripped_at")),
       prepare(name("prepare")), grid_index(name("_grid_index")),
-      safe_torque(name("_safe_torque")), copy(name("copy")) {}
+      safe_torque(name("_safe_torque")), copy(name("copy")),
+      step_last_x(name("_step_last_x")), stale(name("_stale")),
+      measurement_stale(name("measurement_stale")) {}
 const Names& names() {
   static const Names n;
   return n;
@@ -186,10 +188,18 @@ Hotpath::Hotpath(nb::dict d) {
   tau_tmpl_ = nb::borrow(item(d, "tau_template"));
   last_tau_arr_ = nb::borrow(item(d, "last_tau"));
   last_q_arr_ = nb::borrow(item(d, "last_q"));
+  last_x_arr_ = nb::borrow(item(d, "last_x"));
+  stale_arr_ = nb::borrow(item(d, "stale"));
   demand_arr_ = nb::borrow(item(d, "demand"));
   tau_tmpl_p_ = shared(d, "tau_template", n).data();  // kept alive by the objects above
   last_tau_p_ = shared(d, "last_tau", n).data();
   last_q_p_ = shared(d, "last_q", nq_).data();
+  last_x_p_ = shared(d, "last_x", nx).data();
+  {
+    auto m = cast<MaskArr>(d, "stale");
+    if (static_cast<long>(m.size()) != n) bad("stale", "wrong size of a shared array");
+    stale_p_ = m.data();
+  }
   demand_p_ = shared(d, "demand", n).data();
   last_dU_ = shared(d, "last_dU", N_);
   plan_E_ = shared(d, "plan_E", static_cast<long>(Np) * nx);
@@ -331,6 +341,7 @@ Hotpath::Hotpath(nb::dict d) {
   w_n3_ = Vec::Zero(n);
   ref_w_ = Vec::Zero(nr);
   xmid_w_ = Vec::Zero(nx);
+  prevx_w_ = Vec::Zero(nx);
   amid_w_ = Vec::Zero(n);
   w_nxnx_ = RowMat::Zero(nx, nx);
   w_nxnx2_ = RowMat::Zero(nx, nx);
@@ -347,14 +358,15 @@ Hotpath::~Hotpath() = default;
 
 int Hotpath::traverse(visitproc visit, void* arg) {
   for (nb::object* o : {&ctrl_, &table_, &model_obj_, &inertial_obj_, &controller_step_,
-                        &tau_tmpl_, &last_tau_arr_, &last_q_arr_, &demand_arr_})
+                        &tau_tmpl_, &last_tau_arr_, &last_q_arr_, &last_x_arr_, &stale_arr_,
+                        &demand_arr_})
     Py_VISIT(o->ptr());
   return 0;
 }
 
 void Hotpath::clear() {
   for (nb::object* o : {&ctrl_, &table_, &inertial_obj_, &controller_step_, &tau_tmpl_,
-                        &last_tau_arr_, &last_q_arr_, &demand_arr_})
+                        &last_tau_arr_, &last_q_arr_, &last_x_arr_, &stale_arr_, &demand_arr_})
     o->reset();
 }
 
@@ -434,9 +446,33 @@ nb::object Hotpath::step(nb::handle t, nb::handle x) {
   }
   for (int i = 0; i < nx_; ++i)
     if (!(xbuf_[i] >= plo_[i] && xbuf_[i] <= phi_[i])) return delegate();
+  // stale joints (Controller._stale_joints): q and v the last accepted sample's bit for bit
+  // while the joint moved
+  bool stale = false;
+  {
+    nb::object lx = py::get(self, N.step_last_x);
+    const double* p = nullptr;
+    if (lx.ptr() == last_x_arr_.ptr()) {
+      p = last_x_p_;
+    } else if (!lx.is_none()) {
+      if (!read_vector(lx.ptr(), nx_, prevx_w_.data())) return delegate();
+      p = prevx_w_.data();
+    }
+    if (p && nq_ == n_)
+      for (int i = 0; i < n_; ++i) {
+        const bool s = xbuf_[i] == p[i] && xbuf_[n_ + i] == p[n_ + i] &&
+                       std::abs(p[n_ + i]) * Ts_ > 1e-12 * (1.0 + std::abs(p[i]));
+        stale_p_[i] = s;
+        stale = stale || s;
+      }
+  }
+  py::set_obj(self, N.stale, stale ? stale_arr_.ptr() : Py_None);
+  std::memcpy(last_x_p_, xbuf_.data(), sizeof(double) * nx_);
+  py::set_obj(self, N.step_last_x, last_x_arr_.ptr());
   nb::object info = py::get(self, N.info);
   py::set_bool(info.ptr(), N.repeated, false);
   py::set_bool(info.ptr(), N.measurement_rejected, false);
+  py::set_bool(info.ptr(), N.measurement_stale, stale);
   nb::object tau = core_impl(tv, info.ptr());
   double* lq = last_q_p_;
   std::memcpy(lq, xbuf_.data(), sizeof(double) * nq_);
@@ -497,6 +533,29 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   const long k = grid_index(t);
   read_table_scalars();
   const bool consecutive = k_prev_ >= 0 && k == k_prev_ + 1;
+  // stale joints (set by Controller.step or step()): predicted by the model; the estimator
+  // and the residual check pause over the samples into and out of them (mpc.py, _step)
+  const bool* st = nullptr;
+  {
+    nb::object so = py::get(ctrl_.ptr(), NM.stale);
+    if (so.ptr() == stale_arr_.ptr()) {
+      st = stale_p_;
+    } else if (!so.is_none()) {
+      auto m = nb::cast<CMaskArr>(so);
+      if (static_cast<int>(m.size()) != n)
+        throw std::invalid_argument("_stale must be a bool mask of shape (nv,)");
+      std::copy(m.data(), m.data() + n, stale_w_.begin());
+      st = stale_w_.data();
+    }
+  }
+  const bool paired = consecutive && !st && !prev_stale_;
+  prev_stale_ = st != nullptr;
+  if (st && consecutive)
+    for (int i = 0; i < n; ++i)
+      if (st[i]) {
+        xbuf_[i] = x_pred_[i];
+        xbuf_[n + i] = x_pred_[n + i];
+      }
   // 1. estimator and residual check with the sample k-1 -> k
   bool w_exit = false;
   if (consecutive) {
@@ -519,12 +578,12 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
     lu_solve(n, lu, piv_w_.data(), y, 1, 1);
     double* acc = accel_res_.data();
     gemv_n(n, n, Minv_prev_.data(), n, y, acc);
-    if (tube_) {
+    if (tube_ && paired) {
       for (int i = 0; i < n; ++i)
         if (std::abs(acc[i]) > a_bar_[i] * (1 + 1e-9)) w_exit = true;
       if (w_exit) py::incr(ctrl_.ptr(), NM.w_exits);
     }
-    if (inertial_) {
+    if (inertial_ && paired) {
       est_->update(x_prev_.data(), x, tau_prev_.data());
       mirror_estimator();
       if (adapt_) push_estimate(k);

@@ -8,6 +8,7 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 
+#include <array>
 #include <chrono>
 #include <memory>
 #include <string>
@@ -24,6 +25,8 @@ namespace nb = nanobind;
 namespace hp {
 
 using Arr = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
+using MaskArr = nb::ndarray<bool, nb::c_contig, nb::device::cpu>;
+using CMaskArr = nb::ndarray<const bool, nb::c_contig, nb::device::cpu>;
 using BoolArr = nb::ndarray<bool, nb::c_contig, nb::device::cpu>;
 
 // the numpy arrays of the Python ModelTable (re-fetched when it reallocates)
@@ -94,7 +97,10 @@ class Hotpath {
 
   // ---- Python objects
   nb::object ctrl_, table_, model_obj_, inertial_obj_, controller_step_, tau_tmpl_;
-  nb::object last_tau_arr_, last_q_arr_, demand_arr_;
+  nb::object last_tau_arr_, last_q_arr_, last_x_arr_, stale_arr_, demand_arr_;
+  double* last_x_p_ = nullptr;
+  bool* stale_p_ = nullptr;
+  bool prev_stale_ = false;             // the last step had a stale joint
   double *tau_tmpl_p_ = nullptr, *last_tau_p_ = nullptr, *last_q_p_ = nullptr, *demand_p_ = nullptr;
   Arr last_dU_, plan_E_, plan_end_, accel_res_, timings_;
   Arr est_theta_, est_P_, est_bstate_, est_pi_, est_resid_, est_guard_;
@@ -127,7 +133,8 @@ class Hotpath {
   Vec e0_, lfull_, ufull_, lb_, ub_, xsol_, tau_, du0_, xbuf_, params_w_, c_w_;
   RowMat Hs_, Cs_;
   // scratch of compute_row / check_row / the step (sized once)
-  Vec w_nx_, w_nx2_, w_nx3_, w_n_, w_n2_, w_n3_, ref_w_, xmid_w_, amid_w_;
+  Vec w_nx_, w_nx2_, w_nx3_, w_n_, w_n2_, w_n3_, ref_w_, xmid_w_, amid_w_, prevx_w_;
+  std::array<bool, 64> stale_w_{};  // a mask read from Python
   RowMat w_nxnx_, w_nxnx2_, w_nn_, w_nxn_, w_nnx_, lu_w_;
   std::vector<int> piv_w_;
   Vec gs_, los_, his_, lbs_, ubs_, warms_;

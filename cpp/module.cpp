@@ -1,4 +1,5 @@
 // aprmpc._hotpath: the nanobind module.
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 #include <pinocchio/config.hpp>
@@ -256,6 +257,7 @@ NB_MODULE(_hotpath, m) {
            nb::arg("factor").none(), nb::arg("ext"), nb::arg("length"), nb::arg("steps"),
            nb::arg("delivered"));
   using LongArr = nb::ndarray<long, nb::c_contig, nb::device::cpu>;
+  using BoolArr = nb::ndarray<const bool, nb::c_contig, nb::device::cpu>;
   nb::class_<ObserverCore>(m, "ObserverCore")
       .def("__init__",
            [](ObserverCore* self, nb::handle model, int n, int G, double Ts, int substeps,
@@ -269,14 +271,18 @@ NB_MODULE(_hotpath, m) {
            nb::arg("model"), nb::arg("n"), nb::arg("G"), nb::arg("Ts"), nb::arg("substeps"),
            nb::arg("forget"), nb::arg("L"), nb::arg("Sinv"))
       .def("update",
-           [](ObserverCore& o, MArr x, CArr y, CArr tau, MArr N, LongArr idx) {
+           [](ObserverCore& o, MArr x, CArr y, CArr tau, MArr N, LongArr idx,
+              std::optional<BoolArr> skip) {
              const size_t n = tau.size();
-             if (x.size() != 2 * n || y.size() != 2 * n || N.size() != 3 * n || idx.size() != n)
+             if (x.size() != 2 * n || y.size() != 2 * n || N.size() != 3 * n ||
+                 idx.size() != n || (skip && skip->size() != n))
                throw std::invalid_argument("ObserverCore.update: x, y (2n), tau (n), N (3n), "
-                                           "idx (n) expected");
-             o.update(x.data(), y.data(), tau.data(), N.data(), idx.data());
+                                           "idx (n), skip (n or None) expected");
+             o.update(x.data(), y.data(), tau.data(), N.data(), idx.data(),
+                      skip ? skip->data() : nullptr);
            },
-           nb::arg("x"), nb::arg("y"), nb::arg("tau"), nb::arg("N"), nb::arg("idx"));
+           nb::arg("x"), nb::arg("y"), nb::arg("tau"), nb::arg("N"), nb::arg("idx"),
+           nb::arg("skip").none() = nb::none());
   nb::class_<Hotpath>(m, "Hotpath", nb::type_slots(hp_slots))
       .def(nb::init<nb::dict>(), nb::arg("spec"))
       .def("step", &Hotpath::step, nb::arg("t"), nb::arg("x"))

@@ -29,15 +29,18 @@ ObserverCore::ObserverCore(PyObject* pin_model, int n, int G, double Ts, int sub
       forget_(forget), L_(L, L + 4 * static_cast<size_t>(n) * (G + 1)),
       Sinv_(Sinv, Sinv + 3 * static_cast<size_t>(n) * G) {}
 
-void ObserverCore::update(double* x, const double* y, const double* tau, double* N, long* idx) {
+void ObserverCore::update(double* x, const double* y, const double* tau, double* N, long* idx,
+                          const bool* skip) {
   const int n = n_, G = G_;
   rk_.rigid(0.0, x, x + n, tau, Ts_, substeps_);
   const size_t stride = static_cast<size_t>(n) * (G + 1);
   bool finite = true;
   for (int i = 0; i < n; ++i) {
-    const double nq = y[i] - x[i], nv = y[n + i] - x[n + i];
-    const double p[3] = {nq * nq, nq * nv, nv * nv};
+    const bool held = skip && skip[i];
+    const double nq = held ? 0.0 : y[i] - x[i], nv = held ? 0.0 : y[n + i] - x[n + i];
     double* Ni = N + 3 * i;
+    const double p[3] = {held ? Ni[0] : nq * nq, held ? Ni[1] : nq * nv,
+                         held ? Ni[2] : nv * nv};
     for (int c = 0; c < 3; ++c) Ni[c] += forget_ * (p[c] - Ni[c]);
     long count = 0;  // NIS falls with σ_a: the entries too small to explain N
     const double* S = Sinv_.data() + 3 * static_cast<size_t>(i) * G;

@@ -16,8 +16,10 @@ class ObserverCore {
   ObserverCore(PyObject* pin_model, int n, int G, double Ts, int substeps, double forget,
                const double* L, const double* Sinv);
   // x (2n): the estimate, advanced one sample under tau (n) and corrected by y (2n), in
-  // place; N (3n): the running mean, updated; idx (n): the table entry used (G: passed)
-  void update(double* x, const double* y, const double* tau, double* N, long* idx);
+  // place; N (3n): the running mean, updated; idx (n): the table entry used (G: passed);
+  // skip (n, or null): joints predicted only (a stale measurement: no innovation, N kept)
+  void update(double* x, const double* y, const double* tau, double* N, long* idx,
+              const bool* skip);
 
  private:
   PlantRK4 rk_;

@@ -54,7 +54,8 @@ struct Names {
       *pred_error, *pred_error_nominal, *slack, *fallback, *terminal, *qp_status, *qp_iter,
       *demand, *k_prev, *step_last_t, *step_last_tau, *step_last_q, *fallbacks, *relaxations,
       *soft_solves, *w_exits, *certificate_violations, *base, *end, *ref_end, *cap, *computed,
-      *updates, *changes, *guard_tripped_at, *prepare, *grid_index, *safe_torque, *copy;
+      *updates, *changes, *guard_tripped_at, *prepare, *grid_index, *safe_torque, *copy, *step_last_x, *stale,
+      *measurement_stale;
   Names();
 };
 const Names& names();

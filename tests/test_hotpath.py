@@ -531,3 +531,24 @@ def test_a_compiled_controller_is_garbage_collected(ext, arms):
     del ctrl
     gc.collect()
     assert ref() is None
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_a_held_sensor_steps_the_same(ext, arms, noise):
+    """A 0.3-s dropout of joint 1 at the payload pick-up (UR5): the stale joint is predicted
+    and the estimator paused on both backends alike — through the one-call compiled step,
+    and (with sensor noise, an observer) through Controller.step around the compiled core."""
+    import dataclasses
+
+    from aprmpc.sim.faults import SensorDropout
+
+    robot = _arm(arms, "ur5")
+    cfg = aprmpc.make_scenario("payload_pickup", robot, seed=0).config
+    cfg = dataclasses.replace(cfg, faults=(SensorDropout(start=3.0, duration=0.3, joints=(1,)),))
+    if not noise:
+        cfg = dataclasses.replace(cfg, noise_q=0.0, noise_v=0.0)
+    options = {"sensor_noise_q": cfg.noise_q, "sensor_noise_v": cfg.noise_v} if noise else {}
+    cp, cc = _assert_same_run(robot, cfg, 3.5, **options)
+    held = round(0.3 / TS)
+    for c in (cp, cc):  # the estimator skipped the held samples and the one after them
+        assert c.inertial.updates == round(3.5 / TS) - 1 - (held + 1)

@@ -15,6 +15,7 @@ from _factories import TS, run_plant, tail
 import aprmpc
 from aprmpc.control.observer import StateObserver, kalman_gain
 from aprmpc.sim.faults import SensorDropout
+from aprmpc.sim.runner import run
 
 NOISE_Q, NOISE_V = 1e-5, 1e-4  # the payload scenarios' sensor noise [rad], [rad/s]
 
@@ -22,11 +23,12 @@ NOISE_Q, NOISE_V = 1e-5, 1e-4  # the payload scenarios' sensor noise [rad], [rad
 def _watch(ctrl):
     """Record the observer's estimate, σ_a and pass-through flags at every update."""
     obs = ctrl.observer
-    seen = {"x": [], "accel": [], "passed": []}
+    seen = {"x": [], "accel": [], "passed": [], "stale": []}
     update = obs.update
 
-    def wrapped(y, offset):
-        x = update(y, offset)
+    def wrapped(y, offset, stale=None):
+        x = update(y, offset, stale)
+        seen["stale"].append(stale is not None and bool(stale[2 % len(stale)]))
         seen["x"].append(x.copy())
         seen["accel"].append(obs.accel.copy())
         seen["passed"].append(obs.passed.copy())
@@ -104,24 +106,59 @@ def test_the_trust_follows_the_model_an_adapted_model_is_trusted_after_a_pickup(
     assert accel["ctc"] > 10.0 * accel["aprmpc"]
 
 
+class _Rezeroed(aprmpc.Plant):
+    """A plant whose joint-1 encoder reads 0.05 rad more from t = 2 s (re-zeroed)."""
+
+    def measure(self):
+        x = super().measure()
+        if self.t >= 2.0:
+            x[1] += 0.05
+        return x
+
+
 def test_contradicting_measurements_are_passed_through(three_link):
-    """While the sensor holds its last value the measurements contradict the motion, and
-    after the dropout they jump: the observer passes them through (L = I) instead of
-    integrating the model, and its estimate is back at the measurement within 0.1 s."""
-    drop = SensorDropout(start=2.0, duration=0.2)
-    cfg = aprmpc.PlantConfig(noise_q=NOISE_Q, noise_v=NOISE_V, faults=(drop,), seed=1)
+    """A measurement that jumps (an encoder re-zeroed by 0.05 rad mid-run) contradicts the
+    model: the observer passes it through (L = I) instead of integrating the model, and its
+    estimate is at the measurement within 0.1 s."""
+    cfg = aprmpc.PlantConfig(noise_q=NOISE_Q, noise_v=NOISE_V, seed=1)
     ctrl = aprmpc.make_controller("ctc", three_link, aprmpc.default_reference(three_link),
                                   TS, sensor_noise_q=NOISE_Q, sensor_noise_v=NOISE_V)
     seen = _watch(ctrl)
-    rec = run_plant(ctrl, cfg, 3.0)
+    rec = run(ctrl, _Rezeroed(three_link, cfg), 3.0)
     passed = np.array(seen["passed"]).any(axis=1)
     t = rec.t  # one update per step
-    assert passed[(t >= 2.0) & (t < 2.3)].any()
+    assert passed[(t >= 2.0) & (t < 2.1)].any()
     assert not passed[t < 1.9][50:].any()  # no pass-through before the fault (after start-up)
     x = np.array(seen["x"])
-    after = (t >= 2.3) & (t < 2.6)
+    after = (t >= 2.1) & (t < 2.6)
     n = three_link.nv
     assert np.max(np.abs(x[after, :n] - rec.q[after])) < 20 * NOISE_Q
+
+
+@pytest.mark.parametrize("name", ["ctc", "aprmpc"])
+def test_a_held_sensor_is_predicted_not_followed(ur5, name):
+    """While the sensor of joint 2 holds its last value (a 0.2-s dropout) the step finds
+    joint 2 stale and the observer predicts the joint by the model: its estimate
+    stays near the true state, 10× nearer than the held value; after the dropout it is back
+    at the measurement within 0.1 s."""
+    drop = SensorDropout(start=2.0, duration=0.2, joints=(2,))
+    cfg = aprmpc.PlantConfig(noise_q=NOISE_Q, noise_v=NOISE_V, faults=(drop,), seed=1)
+    ctrl = aprmpc.make_controller(name, ur5, aprmpc.default_reference(ur5), TS,
+                                  sensor_noise_q=NOISE_Q, sensor_noise_v=NOISE_V)
+    seen = _watch(ctrl)
+    rec = run_plant(ctrl, cfg, 3.0)
+    t = rec.t
+    k = np.round(t / TS)
+    window = (k >= 200) & (k < 220)  # the samples of [2.0, 2.2) s hold the one of 1.99 s
+    stale = np.array(seen["stale"])  # joint 2 (sample 220 is at the window's end, to rounding)
+    assert stale[window].all() and not stale[(k < 200) | (k > 220)].any()
+    x = np.array(seen["x"])
+    err_est = np.abs(x[window, 2] - rec.q_true[window, 2])
+    err_held = np.abs(rec.q[window, 2] - rec.q_true[window, 2])
+    assert err_held.max() > 1e-3  # the premise: the held value drifts off
+    assert err_est.max() < 0.1 * err_held.max()
+    after = (t >= 2.3) & (t < 2.6)
+    assert np.max(np.abs(x[after, 2] - rec.q[after, 2])) < 20 * NOISE_Q
 
 
 @pytest.mark.parametrize("delay", [1, 2])

@@ -22,6 +22,11 @@ control law returns NaN/inf     the same safe torque, ``info.output_rejected`` s
                                 ``info.repeated`` set
 ``t`` before the last step's    :class:`~aprmpc.exceptions.TimeOrderError` (call
                                 ``reset(t0)`` to start a new run)
+a **stale** joint: its ``q``    ``info.measurement_stale`` set; the observer (if any)
+and ``v`` bitwise equal to the  predicts the joint instead of correcting by it; an MPC
+last accepted sample's while    predicts it by its model and pauses its estimator
+it moved (``|v| Ts`` above      (:mod:`~aprmpc.control.mpc`); other laws get the held
+the resolution of ``q``)        value
 =============================== ==========================================================
 
 Gravity compensation rather than the last torque: the last torque may be accelerating the
@@ -85,6 +90,9 @@ class StepInfo:
         The control law returned a NaN/inf torque: the safe torque was returned.
     repeated : bool
         ``t`` equalled the previous step's: the previous torque was returned again.
+    measurement_stale : bool
+        A moving joint's measurement repeated the last one bit for bit (a held sensor;
+        module docstring).
     """
 
     compute_time: float = 0.0
@@ -101,6 +109,7 @@ class StepInfo:
     measurement_rejected: bool = False
     output_rejected: bool = False
     repeated: bool = False
+    measurement_stale: bool = False
 
 
 def _as_time(t: object) -> float:
@@ -201,6 +210,8 @@ class Controller(ABC):
         self._step_last_t: float | None = None
         self._step_last_tau: np.ndarray | None = None
         self._step_last_q: np.ndarray | None = None
+        self._step_last_x: np.ndarray | None = None  # the last accepted measurement
+        self._stale: np.ndarray | None = None  # this step's stale joints (bool, (nv,))
 
     def reset(self, t0: float = 0.0) -> None:
         """Forget the past (integrators, estimates, warm starts) before a new run."""
@@ -253,9 +264,12 @@ class Controller(ABC):
         info.repeated = False
         if np.all((x >= self._plausible_lo) & (x <= self._plausible_hi)):  # False for NaN too
             info.measurement_rejected = False
+            stale = self._stale = self._stale_joints(x)
+            info.measurement_stale = stale is not None
+            self._step_last_x = x.copy()
             obs = self.observer
             if obs is not None:
-                x = obs.update(x, self._model_torque_offset())
+                x = obs.update(x, self._model_torque_offset(), stale)
             if self.timing is not None:
                 x = self.timing.current_state(x)
             tau = self._step(t, x)
@@ -291,6 +305,20 @@ class Controller(ABC):
                 or np.iscomplexobj(arr):
             raise TypeError(f"x must hold real numbers, got dtype {arr.dtype}")
         return arr.astype(float, copy=False)
+
+    def _stale_joints(self, x: np.ndarray) -> np.ndarray | None:
+        """The joints whose ``q`` and ``v`` equal the last accepted sample's bit for bit
+        while it moved (bool, shape (nv,)), or None (module docstring)."""
+        prev = self._step_last_x
+        if prev is None or self.nq != self.nv:
+            return None
+        n = self.nv
+        same = (x[:n] == prev[:n]) & (x[n:] == prev[n:])
+        if not same.any():
+            return None
+        moving = np.abs(prev[n:]) * self.Ts > 1e-12 * (1.0 + np.abs(prev[:n]))
+        stale = same & moving
+        return stale if stale.any() else None
 
     def _safe_torque(self, t: float) -> np.ndarray:
         """Gravity compensation of the last valid measured ``q`` (``q_r(t)`` before any),

@@ -265,6 +265,7 @@ def spec(ctrl) -> dict:
         "controller": ctrl, "table": tab, "model": ctrl.model,
         "controller_step": Controller.step, "ndarray_type": np.ndarray,
         "tau_template": np.zeros(n), "last_tau": np.zeros(n), "last_q": np.zeros(ctrl.nq),
+        "last_x": np.zeros(nx), "stale": np.zeros(n, dtype=bool),
         "demand": np.zeros(n), "last_dU": ctrl.last_dU, "plan_E": ctrl._plan_E,
         "plan_end": ctrl._plan_end, "accel_residual": ctrl.last_accel_residual,
         "timings": ctrl.timings,

@@ -9,7 +9,9 @@ One control step at grid time ``t_k`` with measured state ``x``:
    (offset-free MPC), or the paper's ``[ΔA ΔB]`` gradient law
    (:class:`~aprmpc.control.estimator.GradientEstimator`). A new inertial estimate is
    written into the controller's own Pinocchio model, so the feedforward and every
-   linearisation use it.
+   linearisation use it. A joint whose sensor holds its last value (a stale measurement,
+   :class:`~aprmpc.control.controller.Controller`) is replaced by the model's prediction,
+   and the estimator and the residual check pause over the samples into and out of it.
 2. **Model along the reference** (:class:`~aprmpc.control.model_table.ModelTable`): the
    stage models ``e_{j+1} = A_j e_j + B_j δu_j + D_j`` of the linearisations at the
    (projected) reference points ``k .. k+Np``, one new entry per step, and the
@@ -387,6 +389,7 @@ class RobustAdaptiveMPC(Controller):
         self._make_estimator()
         self.qp.reset()
         self._k_prev = None
+        self._prev_stale = False
         self._x_prev = None
         self._tau_prev = None
         self._x_pred = None
@@ -823,6 +826,16 @@ class RobustAdaptiveMPC(Controller):
         k = self._grid_index(t)
         tab = self.table
         consecutive = self._k_prev is not None and k == self._k_prev + 1
+        # a stale joint (a held sensor, Controller.step) is predicted by the model; the
+        # samples into and out of a stale one pair no two real states: the estimator and
+        # the residual check pause over them
+        stale = self._stale
+        paired = consecutive and stale is None and not self._prev_stale
+        self._prev_stale = stale is not None
+        if stale is not None and consecutive:
+            x = x.copy()
+            x[:n][stale] = self._x_pred[:n][stale]
+            x[n:][stale] = self._x_pred[n:][stale]
         # 1. estimator and residual check with the sample k-1 -> k
         info.w_exit = False
         if consecutive:
@@ -832,14 +845,15 @@ class RobustAdaptiveMPC(Controller):
             info.pred_error_nominal = float(np.sqrt(r_nom @ r_nom))
             acc = self._Minv_prev @ np.linalg.solve(self._Bv_prev, r_pred[n:])
             self.last_accel_residual = acc
-            if self.tube is not None and np.any(np.abs(acc) > self.a_bar * (1 + 1e-9)):
+            if paired and self.tube is not None \
+                    and np.any(np.abs(acc) > self.a_bar * (1 + 1e-9)):
                 info.w_exit = True
                 self.w_exits += 1
-            if self.inertial is not None:
+            if paired and self.inertial is not None:
                 self.inertial.update(self._x_prev, x, self._tau_prev)
                 if self._adapt_ids:
                     self._push_estimate(k)
-            elif self.estimator is not None:
+            elif paired and self.estimator is not None:
                 self.estimator.update(self._phi, x - self._x_pred_paper)
         c1 = clock()
         # 2. model along the reference

@@ -208,10 +208,12 @@ class StateObserver:
         """Joints whose measurement the last update passed through, shape (nv,)."""
         return self._idx == _GRID
 
-    def update(self, y: np.ndarray, offset: np.ndarray | None) -> np.ndarray:
+    def update(self, y: np.ndarray, offset: np.ndarray | None,
+               stale: np.ndarray | None = None) -> np.ndarray:
         """The filtered state, shape (2 nv,), from the measurement ``y`` (finite); ``offset``
         [N·m] is added to the delivered torque in the prediction (a bias estimate, or
-        None). The returned array is the observer's own (read it before the next call)."""
+        None); the joints of the mask ``stale`` (bool, shape (nv,), or None) are predicted
+        only (a held sensor: no innovation, the running mean kept). Returns a copy."""
         n, tq = self.n, self._torques
         if self.estimate is None or len(tq) <= self.delay:
             self.estimate = np.array(y, dtype=float)
@@ -223,15 +225,20 @@ class StateObserver:
             np.add(tq[0], offset, out=tau)
         xp = self.estimate
         if self._core is not None:
-            self._core.update(xp, np.ascontiguousarray(y, dtype=float), tau, self._N, self._idx)
+            self._core.update(xp, np.ascontiguousarray(y, dtype=float), tau, self._N, self._idx,
+                              stale)
             return xp.copy()
         self._predict(xp, tau, self.Ts, self.substeps)
         nu = y - xp
         nq, nvel = nu[:n], nu[n:]
         prod, N = self._prod, self._N
+        if stale is not None:
+            nq[stale] = nvel[stale] = 0.0
         np.multiply(nq, nq, out=prod[:, 0])
         np.multiply(nq, nvel, out=prod[:, 1])
         np.multiply(nvel, nvel, out=prod[:, 2])
+        if stale is not None:
+            prod[stale] = N[stale]
         N += self._forget * (prod - N)
         nis = self._Sinv @ N[:, :, None]  # (n, G, 1): tr(S⁻¹ N) per table entry
         bad = nis[:, :, 0] > 2.0  # NIS falls with σ_a: the first entries are too small
