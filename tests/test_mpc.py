@@ -332,7 +332,8 @@ def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
 
     def step(k: int, state: str) -> None:
         t = 0.01 * k
-        ctrl.step(t, bad if state == "bad" else np.concatenate(ref(t)[:2]))
+        # (a bad state moved a little each step: a repeated sample would be stale)
+        ctrl.step(t, bad + 1e-6 * k if state == "bad" else np.concatenate(ref(t)[:2]))
         iters[k] = ctrl.info.qp_iter
         soft_or_fallback = ctrl.info.qp_status >= 2
         assert soft_or_fallback == (state == "bad"), (k, ctrl.info.qp_status)
