@@ -21,8 +21,10 @@ controller), :class:`StateObserver` replaces the measurement by a filtered state
   ``σ_a`` of a table (gains computed once) with which a running mean ``N`` of ``ν νᵀ``
   (memory ``memory``) is consistent, ``tr(S⁻¹ N) ≤ 2`` (the mean normalised innovation
   of two channels). A joint whose innovations not even the table's largest ``σ_a``
-  explains — measurements that contradict each other, not only the model: a frozen sensor,
-  a jump — gets its measurement, ``L = I``, until the running mean is consistent again.
+  explains — measurements that contradict each other, not only the model: a jump — gets
+  its measurement, ``L = I``, until the running mean is consistent again. A joint the
+  controller found stale (a sensor holding its value: ``Controller.step``) is predicted
+  only: no innovation, the running mean kept.
   A model that predicts well is trusted (heavy filtering); one that does not — an
   unestimated payload, a fault, a disturbance the bias has not caught yet — gives large
   innovations, ``σ_a`` rises and the velocity gain goes to 1 (the measured velocity passes
