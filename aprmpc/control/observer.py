@@ -50,6 +50,7 @@ joint (``σ_q = σ_v = 0``) that joint's estimate is its measurement.
 from __future__ import annotations
 
 from collections import deque
+from functools import lru_cache
 
 import numpy as np
 
@@ -118,6 +119,24 @@ def _prediction_covariance(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (Hk + Hk.T)
 
 
+@lru_cache(maxsize=256)
+def _gain_table(Ts: float, noise_q: float, noise_v: float, accel_min: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """One joint's table over the σ_a grid: the gains' qq, qv, vq, vv entries, shape
+    (4, _GRID), and S⁻¹'s qq, 2 qv, vv entries, shape (_GRID, 3) (cached: the joints of an
+    arm, and the controllers of a campaign's scenario, share their sensors' noise)."""
+    L = np.zeros((4, _GRID))
+    Sinv = np.zeros((_GRID, 3))
+    for j, sa in enumerate(accel_min * np.geomspace(1.0, _SPAN, _GRID)):
+        Lj, S = kalman_gain(Ts, noise_q, noise_v, sa)
+        L[:, j] = Lj.ravel()
+        Si = np.linalg.inv(S)
+        Sinv[j] = Si[0, 0], 2.0 * Si[0, 1], Si[1, 1]
+    L.setflags(write=False)
+    Sinv.setflags(write=False)
+    return L, Sinv
+
+
 class StateObserver:
     """Innovation-adaptive steady-state Kalman filter of the joint state on a model.
 
@@ -166,11 +185,8 @@ class StateObserver:
         L[0, :, :] = L[3, :, :] = 1.0
         Sinv = np.zeros((n, _GRID, 3))
         for i in np.flatnonzero(self._on):
-            for j, sa in enumerate(self.accel_grid):
-                Lij, S = kalman_gain(self.Ts, self.noise_q[i], self.noise_v[i], sa)
-                L[:, i, j] = Lij.ravel()
-                Si = np.linalg.inv(S)
-                Sinv[i, j] = Si[0, 0], 2.0 * Si[0, 1], Si[1, 1]
+            L[:, i, :_GRID], Sinv[i] = _gain_table(self.Ts, float(self.noise_q[i]),
+                                                   float(self.noise_v[i]), float(accel_min))
         self._L = L.reshape(4, -1)
         self._Sinv = Sinv
         self._offsets = np.arange(n) * (_GRID + 1)
