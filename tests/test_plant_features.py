@@ -250,6 +250,24 @@ def test_measurement_delay_returns_the_state_of_d_samples_ago(three_link, delay)
         np.testing.assert_array_equal(meas[k], truth[max(0, k - delay)])
 
 
+@pytest.mark.parametrize("delay", [1, 2])
+def test_with_noise_the_samples_before_the_start_are_drawn_afresh(three_link, delay):
+    """With a delay and sensor noise the first d + 1 measurements are of the start state,
+    each with its own noise: no sample repeats bit for bit (a repeated one is a sensor
+    holding its value to Controller.step, which then predicts the joint)."""
+    plant = Plant(three_link, PlantConfig(measurement_delay=delay, noise_q=1e-5,
+                                          noise_v=1e-4, seed=3))
+    x0 = _start(three_link)
+    meas = [plant.reset(x0)]
+    for _ in range(delay):
+        meas.append(plant.step(np.zeros(3), TS))
+    meas = np.array(meas)
+    for a in range(len(meas)):
+        for b in range(a):
+            assert not np.any(meas[a] == meas[b])
+    np.testing.assert_allclose(meas, np.broadcast_to(x0, meas.shape), atol=1e-3)
+
+
 @pytest.mark.parametrize("bad", [-1, 1.5, True])
 def test_measurement_delay_must_be_whole_samples(three_link, bad):
     """A negative, fractional or boolean delay raises ValueError naming it."""

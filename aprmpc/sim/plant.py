@@ -404,25 +404,32 @@ class Plant:
             self.substeps(self.config.dt)  # refuse an impossibly stiff plant at once
         return self.measure()
 
+    def _sample(self) -> np.ndarray:
+        """The true link state plus a fresh draw of the measurement noise."""
+        if not self._has_noise:
+            return self.x.copy()
+        n = self.nv
+        noise = self._rng.standard_normal(2 * n)
+        noise[:n] *= self._noise_q
+        noise[n:] *= self._noise_v
+        return self.x + noise
+
     def measure(self) -> np.ndarray:
         """The measured state of this sample: the true link state plus the configured
         noise, delayed by ``measurement_delay`` samples, with the measurement faults
         active at :attr:`t`. :meth:`reset` and :meth:`step` call it once per sample;
         each call draws new noise and advances the delay line."""
-        if not self._has_noise:
-            x = self.x.copy()
-        else:
-            n = self.nv
-            noise = self._rng.standard_normal(2 * n)
-            noise[:n] *= self._noise_q
-            noise[n:] *= self._noise_v
-            x = self.x + noise
         if self._delay:
             line = self._delay_line
-            while len(line) < self._delay:  # at reset: the first value fills the line
-                line.append(x)
-            line.append(x)
+            # at reset: the samples before t0 are of the state at reset, each with its own
+            # noise (one noisy sample copied into the line repeated it bit for bit: a sensor
+            # holding its value, to a controller that checks)
+            while len(line) < self._delay:
+                line.append(self._sample())
+            line.append(self._sample())
             x = line[0].copy()
+        else:
+            x = self._sample()
         if self._meas_faults:
             x = self._apply_measurement_faults(x)
             self._last_meas = x.copy()
