@@ -13,17 +13,15 @@ ctc       ``Kp = ω²``, ``Kd = 2ω`` (critically damped)
 pid-fair  ``bandwidth = ω`` (triple pole at −ω)
 ========= ==============================================================================
 
-(the paper's PID has fixed gains and is unstable on this arm). A second path sweeps the same
-``ω`` with one setting held elsewhere, for the controllers that have one: the bias filter at
+(the paper's PID has fixed gains and is unstable on this arm). Further paths sweep the same
+``ω`` with settings held elsewhere, for the controllers that have them: the bias filter at
 its default bandwidth, ``bias_bandwidth = 20`` (APRMPC and offset-free MPC alike: on the
 first path a slow feedback loop also gets a slow bias, which then leaves friction and the
-link's mass error uncorrected), and computed torque underdamped, ``Kd = 1.4 ω`` (ζ = 0.7).
-A controller's frontier is the lower envelope of its points on both paths; dominance is
-checked against every APRMPC point. ``r_weight`` alone barely
-moves the MPCs: over a 0.1 s horizon their feedback is set by the terminal weight — the
-cost-to-go of the ancillary loop at ``kf_bandwidth`` — and the first-move gain of APRMPC's
-QP on the paper's arm was 1.17e4 N·m/rad at ``r_weight = 1e4`` and 1.07e4 at ``16`` (joint
-1), so sweeping ``r_weight`` alone swept the bias filter and little else. Below
+link's mass error uncorrected); the input weight alone, ``r_weight = q_weight / ω⁴`` with
+the ancillary loop (and so the terminal weight and set) at its default, and the bias at 20
+or at 40 rad/s (the MPCs: "R"); computed torque underdamped, ``Kd = 1.4 ω`` (ζ = 0.7).
+A controller's frontier is the lower envelope of its points on all its paths; dominance is
+checked against every APRMPC point. Below
 ``1/((Np − 1) T_s)`` APRMPC's terminal set does not exist for its ``W`` and it runs with the
 terminal weight alone (the table says so). Every run is 10 s on the
 paper's arm from rest; the tail is the second half, and both metrics are taken over it —
@@ -60,7 +58,8 @@ Q_WEIGHT = 1e4
 #: each controller's knob paths (the first is the docstring's table; the second, where there
 #: is one, keeps another of its settings elsewhere: the bias filter at its default bandwidth,
 #: computed torque underdamped)
-PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20"), "ofmpc": ("ω_b = ω", "ω_b = 20"), "mpc": ("",),
+PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40"),
+         "ofmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40"), "mpc": ("", "R"),
          "ctc": ("ζ = 1", "ζ = 0.7"), "pid-fair": ("",)}
 BIAS_DEFAULT = 20.0  # MPCSettings.bias_bandwidth [rad/s]
 
@@ -71,14 +70,16 @@ def knob(controller: str, w: float, path: str | None = None) -> dict:
     paths = PATHS.get(controller, ())
     if path is not None and path not in paths:
         raise ValueError(f"{controller}: no knob path {path!r}; paths are {paths}")
-    second = path is not None and paths.index(path) == 1
+    i = 0 if path is None else paths.index(path)
+    r = {"r_weight": Q_WEIGHT / w**4}
     if controller in ("aprmpc", "ofmpc"):
-        return {"r_weight": Q_WEIGHT / w**4, "bias_bandwidth": BIAS_DEFAULT if second else w,
-                "kf_bandwidth": w}
+        if i >= 2:  # the input weight alone: the ancillary loop at its default
+            return {**r, "bias_bandwidth": BIAS_DEFAULT * (i - 1)}
+        return {**r, "bias_bandwidth": BIAS_DEFAULT if i == 1 else w, "kf_bandwidth": w}
     if controller == "mpc":
-        return {"r_weight": Q_WEIGHT / w**4, "kf_bandwidth": w}
+        return r if i == 1 else {**r, "kf_bandwidth": w}
     if controller == "ctc":
-        return {"kp": w * w, "kd": 2.0 * (0.7 if second else 1.0) * w}
+        return {"kp": w * w, "kd": 2.0 * (0.7 if i == 1 else 1.0) * w}
     if controller == "pid-fair":
         return {"bandwidth": w}
     raise ValueError(f"no smoothness knob for controller {controller!r}")
@@ -175,7 +176,7 @@ def _plot(rows: list[dict], scenario: str, path: Path) -> None:
             if not pts:
                 continue
             _, x, y = zip(*pts, strict=True)
-            ax.plot(x, y, "o-" if j == 0 else "s--", color=f"C{i}", ms=4 if j == 0 else 3,
+            ax.plot(x, y, ("o-", "s--", "^:", "v-.")[j], color=f"C{i}", ms=4 if j == 0 else 3,
                     label=c + (f" ({kp})" if kp else ""),
                     lw=2.2 if c == "aprmpc" else 1.2)
     ax.set_xscale("log")
