@@ -73,9 +73,10 @@ def knob(controller: str, w: float, path: str | None = None) -> dict:
     i = 0 if path is None else paths.index(path)
     r = {"r_weight": Q_WEIGHT / w**4}
     if controller in ("aprmpc", "ofmpc"):
+        bias = (w, BIAS_DEFAULT, BIAS_DEFAULT, 2 * BIAS_DEFAULT)[i]  # as PATHS names them
         if i >= 2:  # the input weight alone: the ancillary loop at its default
-            return {**r, "bias_bandwidth": BIAS_DEFAULT * (i - 1)}
-        return {**r, "bias_bandwidth": BIAS_DEFAULT if i == 1 else w, "kf_bandwidth": w}
+            return {**r, "bias_bandwidth": bias}
+        return {**r, "bias_bandwidth": bias, "kf_bandwidth": w}
     if controller == "mpc":
         return r if i == 1 else {**r, "kf_bandwidth": w}
     if controller == "ctc":

@@ -473,7 +473,7 @@ nb::object Hotpath::step(nb::handle t, nb::handle x) {
   py::set_bool(info.ptr(), N.repeated, false);
   py::set_bool(info.ptr(), N.measurement_rejected, false);
   py::set_bool(info.ptr(), N.measurement_stale, stale);
-  nb::object tau = core_impl(tv, info.ptr());
+  nb::object tau = core_impl(tv, info.ptr(), stale ? stale_p_ : nullptr);
   double* lq = last_q_p_;
   std::memcpy(lq, xbuf_.data(), sizeof(double) * nq_);
   py::set_obj(self, N.step_last_q, last_q_arr_.ptr());
@@ -521,11 +521,22 @@ void Hotpath::ensure_matrices() {
 nb::object Hotpath::core(double t, nb::handle x) {
   if (!read_vector(x.ptr(), nx_, xbuf_.data()))
     throw nb::type_error("x must be a float64 vector of shape (nx,)");
-  nb::object info = py::get(ctrl_.ptr(), py::names().info);
-  return core_impl(t, info.ptr());
+  const auto& NM = py::names();
+  nb::object info = py::get(ctrl_.ptr(), NM.info);
+  // the stale joints Controller.step found (None: none)
+  const bool* st = nullptr;
+  nb::object so = py::get(ctrl_.ptr(), NM.stale);
+  if (!so.is_none()) {
+    auto m = nb::cast<CMaskArr>(so);
+    if (static_cast<int>(m.size()) != n_)
+      throw std::invalid_argument("_stale must be a bool mask of shape (nv,)");
+    std::copy(m.data(), m.data() + n_, stale_w_.begin());
+    st = stale_w_.data();
+  }
+  return core_impl(t, info.ptr(), st);
 }
 
-nb::object Hotpath::core_impl(double t, PyObject* info) {
+nb::object Hotpath::core_impl(double t, PyObject* info, const bool* st) {
   const auto& NM = py::names();
   const int n = n_, nx = nx_, Np = Np_, nr = nr_;
   const auto c0 = clk::now();
@@ -533,21 +544,8 @@ nb::object Hotpath::core_impl(double t, PyObject* info) {
   const long k = grid_index(t);
   read_table_scalars();
   const bool consecutive = k_prev_ >= 0 && k == k_prev_ + 1;
-  // stale joints (set by Controller.step or step()): predicted by the model; the estimator
-  // and the residual check pause over the samples into and out of them (mpc.py, _step)
-  const bool* st = nullptr;
-  {
-    nb::object so = py::get(ctrl_.ptr(), NM.stale);
-    if (so.ptr() == stale_arr_.ptr()) {
-      st = stale_p_;
-    } else if (!so.is_none()) {
-      auto m = nb::cast<CMaskArr>(so);
-      if (static_cast<int>(m.size()) != n)
-        throw std::invalid_argument("_stale must be a bool mask of shape (nv,)");
-      std::copy(m.data(), m.data() + n, stale_w_.begin());
-      st = stale_w_.data();
-    }
-  }
+  // stale joints st (null: none): predicted by the model; the estimator and the residual
+  // check pause over the samples into and out of them (mpc.py, _step)
   const bool paired = consecutive && !st && !prev_stale_;
   prev_stale_ = st != nullptr;
   if (st && consecutive)

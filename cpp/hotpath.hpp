@@ -140,7 +140,8 @@ class Hotpath {
   Vec gs_, los_, his_, lbs_, ubs_, warms_;
   double slack_ = 0.0;
 
-  nb::object core_impl(double t, PyObject* info);
+  // the step after Controller.step's checks; st: the stale joints (n, or null)
+  nb::object core_impl(double t, PyObject* info, const bool* st);
   void bind_table();
   void read_table_scalars();
   void set_end(long end);

@@ -119,6 +119,11 @@ def _prediction_covariance(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return 0.5 * (Hk + Hk.T)
 
 
+def _accel_grid(accel_min: float) -> np.ndarray:
+    """The table's model error levels σ_a [rad/s²], shape (_GRID,)."""
+    return accel_min * np.geomspace(1.0, _SPAN, _GRID)
+
+
 @lru_cache(maxsize=256)
 def _gain_table(Ts: float, noise_q: float, noise_v: float, accel_min: float
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -127,7 +132,7 @@ def _gain_table(Ts: float, noise_q: float, noise_v: float, accel_min: float
     arm, and the controllers of a campaign's scenario, share their sensors' noise)."""
     L = np.zeros((4, _GRID))
     Sinv = np.zeros((_GRID, 3))
-    for j, sa in enumerate(accel_min * np.geomspace(1.0, _SPAN, _GRID)):
+    for j, sa in enumerate(_accel_grid(accel_min)):
         Lj, S = kalman_gain(Ts, noise_q, noise_v, sa)
         L[:, j] = Lj.ravel()
         Si = np.linalg.inv(S)
@@ -178,7 +183,7 @@ class StateObserver:
         self.delay = int(measurement_delay)
         self.substeps = int(substeps)
         self._on = (self.noise_q > 0) | (self.noise_v > 0)
-        self.accel_grid = accel_min * np.geomspace(1.0, _SPAN, _GRID)
+        self.accel_grid = _accel_grid(accel_min)
         # per joint and table entry: the gain's four entries, and S⁻¹'s qq, 2 qv, vv (for
         # tr(S⁻¹ N)); entry _GRID is the pass-through L = I
         L = np.zeros((4, n, _GRID + 1))
