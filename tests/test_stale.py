@@ -46,15 +46,18 @@ def test_a_moving_joint_that_repeats_its_sample_is_stale(ur5, name, options):
 
 @pytest.mark.parametrize(("arm", "name", "joint"), [
     ("ur5", "aprmpc", 1), ("ur5", "ofmpc", 2), ("three_link", "aprmpc", 2),
-    ("panda", "aprmpc", 1),
+    ("panda", "aprmpc", 1), ("ur3", "aprmpc", 1), ("xarm7", "aprmpc", 1),
+    ("z1", "aprmpc", 1), ("so100", "aprmpc", 1),
 ])
 def test_an_adaptive_mpc_tracks_through_a_held_sensor(robots, arm, name, joint):
     """The sensor of one joint holds its value for 0.3 s from the moment the payload is
     picked up: the estimator pauses over the held samples and the model predicts the joint,
     so the arm is back at 1e-3 rad 0.7 s after the dropout. (With the held value taken as
     the state, checked by hand, these runs ended 1.1–130 rad off: the estimators read the
-    held joint as one that does not accelerate under torque — a heavy payload.)"""
-    robot = robots[arm]
+    held joint as one that does not accelerate under torque — a heavy payload. The UR10
+    completes too but is at 7e-3 rad then, 5e-3 without the dropout: its pick-up alone is
+    slower to settle.)"""
+    robot = robots[arm] if arm in robots else aprmpc.load_robot(arm)
     cfg = aprmpc.make_scenario("payload_pickup", robot, seed=0).config
     cfg = dataclasses.replace(cfg, noise_q=0.0, noise_v=0.0,
                               faults=(SensorDropout(start=3.0, duration=0.3, joints=(joint,)),))
