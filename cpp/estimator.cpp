@@ -221,7 +221,7 @@ void Estimator::watch() {  // InertialEstimator._watch
     const double x = (bstate(0, i) - guard(2, i)) / std::max(s.bias_bound[i], 1e-300);
     guard(2, i) = bstate(0, i);
     guard(0, i) += s.guard_a * (x * x - guard(0, i));
-    guard(1, i) = guard(0, i) > s.guard_swing2 ? guard(1, i) + 1.0 : 0.0;
+    guard(1, i) = std::max(0.0, guard(1, i) + guard(0, i) / s.guard_swing2 - 1.0);
     if (guard(1, i) >= s.guard_steps) trip = true;
   }
   if (trip) {

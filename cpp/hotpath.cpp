@@ -30,7 +30,7 @@ Names::Names()
       prepare(name("prepare")), grid_index(name("_grid_index")),
       safe_torque(name("_safe_torque")), copy(name("copy")),
       step_last_x(name("_step_last_x")), stale(name("_stale")),
-      measurement_stale(name("measurement_stale")) {}
+      measurement_stale(name("measurement_stale")), detuned(name("detuned")) {}
 const Names& names() {
   static const Names n;
   return n;
@@ -239,6 +239,12 @@ Hotpath::Hotpath(nb::dict d) {
   cs.Vinv = Vinv_;
   cs.terminal = terminal_;
   cond_ = std::make_unique<Condenser>(cs);
+  // the weights once the bias guard trips (MPCSettings.guard_detune; empty: none)
+  detune_ = flag(d, "detune");
+  if (detune_) {
+    detuned_Rs_ = mat(d, "detuned_Rs", n, n);
+    detuned_H_ = mat(d, "detuned_H", nx, nx);
+  }
   qp_red_ = std::make_unique<DenseQP>(N_, nr + nx, qpconf_);
   qp_full_ = std::make_unique<DenseQP>(N_, Np * nr + nx, qpconf_);
 
@@ -511,6 +517,19 @@ void Hotpath::prepare() {
   prepared_k_ = k;
 }
 
+void Hotpath::detune() {
+  // RobustAdaptiveMPC._step: the detuned weights from now on (the condenser's
+  // precomputations depend on them: a new one), and nothing prepare() computed for this
+  // window with the old ones is used
+  CondenseSpec cs = cond_->s;
+  cs.Qs.back() = detuned_H_;
+  cs.Rs = detuned_Rs_;
+  cond_ = std::make_unique<Condenser>(cs);
+  prepared_k_ = -1;
+  detune_ = false;
+  py::set_bool(ctrl_.ptr(), py::names().detuned, true);
+}
+
 void Hotpath::ensure_matrices() {
   if (mats_ready_) return;
   cond_->matrices(tab_A(), tab_B());
@@ -585,6 +604,7 @@ nb::object Hotpath::core_impl(double t, PyObject* info, const bool* st) {
       est_->update(x_prev_.data(), x, tau_prev_.data());
       mirror_estimator();
       if (adapt_) push_estimate(k);
+      if (detune_ && est_->tripped_at >= 0) detune();
     }
   }
   const auto c1 = clk::now();

@@ -120,6 +120,9 @@ class Hotpath {
   bool gains_ok_ = false, mats_ready_ = false;
   bool used_unconstrained_ = false;  // the last solve() kept the unconstrained minimiser
   long prepared_k_ = -1;  // the window prepare() computed for, -1: none
+  bool detune_ = false;   // detuned weights held and not yet in use (guard_detune)
+  RowMat detuned_Rs_, detuned_H_;  // objective-scaled
+  void detune();
   int troubled_ = 0;  // steps the lower iteration limit still holds (QPSettings.failure_memory)
   int max_iter_now_ = -1;  // the iteration limit the solvers hold (-1: the configured one)
   void set_iteration_limit(int k);

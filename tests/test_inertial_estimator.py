@@ -275,13 +275,14 @@ def _swing(b, bound):
 
 def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link):
     """A residual reversing at 10 Hz (a resonance, far above the filter's 20 rad/s) across
-    twice the bound swings the bias through its range: the guard trips once the swing has
-    held for ``guard_hold`` (1 s, plus the 0.25-s average's rise), the bias is zero from
-    then on whatever comes; without the guard it keeps swinging."""
+    twice the bound swings the bias through its range: the guard trips once the swing's
+    accumulated excess reaches ``guard_hold`` (0.75 s; 0.97 s after the start here, with
+    the 0.25-s average's rise), the bias is zero from then on whatever comes; without the
+    guard it keeps swinging."""
     ring = _square(three_link, 10.0, 2.0)
     est = _estimator(three_link, None)
     b = _drive(est, three_link, ring, 3.0)
-    assert 1.0 / TS <= est.guard_tripped_at <= 1.5 / TS
+    assert est.guard_hold / TS <= est.guard_tripped_at <= (est.guard_hold + 0.5) / TS
     assert np.all(b[est.guard_tripped_at:] == 0.0)
     off = _estimator(three_link, None, bias_guard=False)
     b_off = _drive(off, three_link, ring, 4.0)
@@ -293,10 +294,12 @@ def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link):
 def test_the_guard_leaves_a_bias_that_is_an_estimate(three_link, case):
     """What a bias is for does not trip the guard: a constant torque from 0.5 s (a payload,
     a torque loss); a 2.5-Hz sinusoid across the bound; the ringing of the previous test
-    for 0.5 s only (a fault's transient: with the 0.25-s average's decay, shorter than
-    ``guard_hold``); measurement noise as the finite-difference acceleration makes it
-    (differenced white noise) that swings the bias by 0.1–0.3 of its bound per sample, as
-    the noisy campaign runs did on which a 10 % threshold tripped."""
+    for 0.5 s only (a fault's transient: the 0.25-s average rises slowly, and the excess
+    accumulates to 0.26 s of ``guard_hold``'s 0.75); measurement noise as the
+    finite-difference acceleration makes it (differenced white noise) that swings the bias
+    by 0.1–0.3 of its bound per sample, as the noisy campaign runs did on which a 10 %
+    threshold tripped (its spells above 30 % last up to 0.8 s: a rule that trips on 0.5 s
+    above it trips here)."""
     bound = 0.2 * three_link.tau_max
     rng = np.random.default_rng(0)
     w = rng.standard_normal((1000, three_link.nv))
@@ -345,12 +348,45 @@ def test_the_guard_stops_the_bias_ringing_with_an_elastic_joint(robots, arm, ela
     assert rec.extras["bias_on"].all()
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(("arm", "elastic"), [("ur5", (77.0, 0.12, 0.70)),
+                                              ("ur5", (40.0, 0.30, 0.97)),
+                                              ("three_link", (35.8, 0.17, 0.38))])
+@pytest.mark.parametrize("backend", ["python", "cpp"])
+def test_a_tripped_guard_slows_the_mpc_down(robots, arm, elastic, backend):
+    """Elastic joints whose resonance the MPC's own loop rings at (the campaign's UR5 22
+    and 72, three-link 10): once the guard trips, the MPC runs with ``guard_detune`` × R
+    (its bandwidth ~0.56×) and the terminal weight for it. Its tail error is then a third
+    or less of the same controller's with the bias off alone (``guard_detune=1``), which is
+    about MPC's. UR5: 1.0e-3 and 1.4e-3 against 2.6e-2 and 1.4e-2 (measured); the
+    paper's arm: 4.3e-2 against 7.0e-2, so its bound is 0.7×."""
+    robot = robots[arm]
+    ref = aprmpc.default_reference(robot)
+    cfg = elastic_config(robot, *elastic)
+
+    def tail_rmse(**kw):
+        ctrl = aprmpc.make_controller("aprmpc", robot, ref, TS, backend=backend, **kw)
+        rec = run_plant(ctrl, cfg, duration=4.0)
+        e = (rec.q - rec.q_ref)[tail(rec)]
+        return float(np.sqrt(np.mean(e**2))), ctrl
+
+    detuned, ctrl = tail_rmse()
+    kept, ctrl_kept = tail_rmse(guard_detune=1.0)
+    assert 0 < ctrl.inertial.guard_tripped_at < 1.0 / TS
+    assert ctrl.detuned and not ctrl_kept.detuned
+    if backend == "python":
+        R = ctrl.qp.Rbar[: robot.nv, : robot.nv] / ctrl.qp._scale
+        assert np.allclose(R, ctrl.cfg.guard_detune * ctrl.R, rtol=1e-12, atol=0)
+    assert detuned <= (0.7 if arm == "three_link" else 1 / 3) * kept
+
+
 @pytest.mark.parametrize("arm", list(aprmpc.KNOWN_ROBOTS))
 def test_the_guard_does_not_trip_on_a_disturbed_rigid_arm(arm):
     """On every named arm's ``disturbed`` plant (rigid joints, payload, friction,
     multi-sine disturbance) the bias is an estimate: the guard never trips in 3 s."""
     robot = aprmpc.load_robot(arm)
     ref = aprmpc.default_reference(robot)
-    rec = run_plant(aprmpc.APRMPC(robot, ref, TS),
-                    aprmpc.make_scenario("disturbed", robot, seed=0).config, duration=3.0)
+    ctrl = aprmpc.APRMPC(robot, ref, TS)
+    rec = run_plant(ctrl, aprmpc.make_scenario("disturbed", robot, seed=0).config, duration=3.0)
     assert rec.extras["bias_on"].all()
+    assert not ctrl.detuned

@@ -106,6 +106,23 @@ def test_terminal_weight_satisfies_a2_along_the_reference(controller):
         assert worst_unscaled > 0
 
 
+def test_the_detuned_terminal_weight_satisfies_a2_with_its_input_weight(controller):
+    """The weights the MPC swaps in when the bias guard trips (``guard_detune``): the
+    terminal weight is recomputed for the larger ``R`` and satisfies A2 with it at 40
+    reference points; the nominal ``H`` does not (its decrease lacks ``Kᵀ(R_d − R)K``)."""
+    ctrl = controller
+    R_d, H_d = ctrl.detuned_weights
+    assert np.allclose(R_d, ctrl.cfg.guard_detune * ctrl.R, rtol=1e-12, atol=0)
+    tab = ctrl.table
+    worst, worst_nominal = -np.inf, -np.inf
+    for _, r in _entries(ctrl, np.linspace(0.0, 9.0, 40)):
+        A, B, K = tab.A[r], tab.B[r], tab.K[r]
+        worst = max(worst, riccati_residual(A, B, ctrl.Q, R_d, H_d, K))
+        worst_nominal = max(worst_nominal, riccati_residual(A, B, ctrl.Q, R_d, ctrl.H, K))
+    assert worst <= 1e-9 * np.abs(H_d).max()
+    assert worst_nominal > 0
+
+
 def test_lqr_option_satisfies_the_riccati_equation(robots):
     """terminal_weight='lqr' uses the DARE of the reference's first linearisation, whose
     residual with its own gain is zero."""

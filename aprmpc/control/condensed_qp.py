@@ -178,6 +178,12 @@ class CondensedQP:
         """Use ``H`` [same units as Q] as the weight of the last predicted error."""
         self.Qstack[-1] = H * self._scale
 
+    def set_weights(self, R: np.ndarray, H: np.ndarray) -> None:
+        """Use the stage input weight ``R`` and the terminal weight ``H`` from the next
+        :meth:`condense` on (the objective's scale stays the one set at construction)."""
+        self.Rbar[:] = np.kron(np.eye(self.Np), R * self._scale)
+        self.set_terminal_weight(H)
+
     def _make_solvers(self) -> None:
         n, nx = self.n, self.nx
         self.qp = _PROXQP.dense.QP(n, 0, self.n_in + nx, box_constraints=True)

@@ -270,6 +270,10 @@ def spec(ctrl) -> dict:
         "plan_end": ctrl._plan_end, "accel_residual": ctrl.last_accel_residual,
         "timings": ctrl.timings,
     }
+    dw = ctrl.detuned_weights
+    d["detune"] = dw is not None and not ctrl.detuned
+    if d["detune"]:
+        d["detuned_Rs"], d["detuned_H"] = _f(dw[0] * qp._scale), _f(dw[1] * qp._scale)
     # the bias term of the terminal check in _check_row: bias_term if an estimator runs
     d["bias_term_check"] = d["bias_term"] * (inertial is not None)
     if tube is not None:

@@ -44,19 +44,30 @@ without a bias is stable (ad hoc, the campaign's elastic UR5 runs: tail error 0.
 the bias, 1e-3 without it). A loop that diverges before the bias rings is not caught
 (docs/ARCHITECTURE.md, *the bias guard*).
 
-When, for ``guard_hold`` seconds without a break, the rms change of a joint's bias per
-sample (averaged over ``GUARD_MEMORY`` = 0.25 s) exceeds ``GUARD_SWING`` = 30 % of its
-bound, the guard trips: the bias of every joint is set to zero and stays off
-until ``reset()`` (the loops are coupled; switching one joint off left the next ringing).
-A bias that stays within ``±b̄`` and changes by 0.3 b̄ per sample, rms, for a second
-oscillates at ``≳ 0.3·√2/(2π T_s)`` (7 Hz at 100 Hz), far above the filter's bandwidth
-(3 Hz): not an estimate. Measured ad hoc on campaign runs (bias off): the ringing elastic
-runs swing 0.5–1.0 b̄ per sample from the first second on; the runs without an elastic
-joint on which a first version (10 % and reversals faster than ``ω_b``) had tripped, at
-most 0.26 (measurement noise through the finite-difference acceleration: ~0.2; a fault's
-transient: 0.15). That version tripped in 36 of the campaign's 1704 APRMPC and
-offset-free-MPC runs without an elastic joint and cost up to 190× in tail error there; a
-shorter hold (0.25 s) tripped on faults' transients.
+The guard watches the rms change of each joint's bias per sample, ``s`` (a share of its
+bound, averaged over ``GUARD_MEMORY`` = 0.25 s), and accumulates its excess over
+``GUARD_SWING`` = 30 %: ``S ← max(0, S + s²/GUARD_SWING² − 1)`` per sample (a CUSUM). When
+``S·T_s`` reaches ``guard_hold`` (0.75 s by default) the guard trips: the bias of every
+joint is set to zero and stays off until ``reset()`` (the loops are coupled; switching one
+joint off left the next ringing), and the MPC slows its own loop
+(``MPCSettings.guard_detune``): what rang the bias rings its feedback too. A swing of
+``√2 · 30 %`` trips it in ``guard_hold``, a swing through the whole bound (``s`` near 1) in
+a tenth of that, and a swing that stays below 30 % on average — noise — only in a spell
+that cannot last: ``S`` drifts back to 0. A bias that stays within ``±b̄`` and changes by
+0.3 b̄ per sample, rms, oscillates at ``≳ 0.3·√2/(2π T_s)`` (7 Hz at 100 Hz), far above
+the filter's bandwidth (3 Hz): not an estimate.
+
+Measured ad hoc on the default campaign's 1000 APRMPC runs with the guard held off
+(``S`` per step): it reaches 0.75 s in 82 of the 148 elastic runs, and in 5 of the 852
+others — runs with a measurement delay or an actuator lag that ring too (tail errors
+0.06–0.5 rad, one lost). The largest ``S·T_s`` of any other run is 0.33 s (the paper's arm
+with an actuator lag, at the start), and 0.31 s for differenced white noise that swings the
+bias 0.27–0.29 of its bound rms (``tests/test_inertial_estimator.py``). The first rule
+(30 % held for 1 s without a break) tripped elastic runs 1.2 s after the start, too late
+for some (a ringing arm was lost before); held for 0.5 s it tripped on that noise, whose
+spells above 30 % last up to 0.8 s. A version before it (10 % and reversals faster than
+``ω_b``) tripped in 36 of the campaign's 1704 APRMPC and offset-free-MPC runs without an
+elastic joint and cost up to 190× in tail error there.
 """
 
 from __future__ import annotations
@@ -291,7 +302,8 @@ class InertialEstimator:
     bias_guard : bool
         Switch the bias off when it rings (module docstring, *the bias guard*).
     guard_hold : float
-        How long [s] the guard's condition must hold before it trips.
+        The guard's accumulated excess [s] at which it trips: how long a swing of
+        ``√2 · GUARD_SWING`` takes to trip it (module docstring, *the bias guard*).
     bias_bound : ndarray, shape (nv,)
         ``b̄`` [N·m].
     noise : ndarray, shape (nv,)
@@ -303,7 +315,7 @@ class InertialEstimator:
                  *, memory: float = 1.0, change_memory: float | None = None,
                  change_ratio: float = 25.0, change_hold: float = 0.5, bias: bool = True,
                  bias_bandwidth: float = 20.0, bias_order: int = 2, bias_guard: bool = True,
-                 guard_hold: float = 1.0, bias_bound: np.ndarray, noise: np.ndarray) -> None:
+                 guard_hold: float = 0.75, bias_bound: np.ndarray, noise: np.ndarray) -> None:
         self.model, self.data = model, model.createData()
         self.block = block
         n = model.nv
@@ -348,7 +360,7 @@ class InertialEstimator:
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
         self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
         self._bias = self._bstate[0]
-        # the guard: mean squared change per sample / b̄², samples it has been above
+        # the guard: mean squared change per sample / b̄², its accumulated excess over
         # GUARD_SWING², the last bias (rows)
         self._guard = np.zeros((3, self.n))
         self.guard_tripped_at = -1  # the update that switched the bias off; -1: on
@@ -445,7 +457,7 @@ class InertialEstimator:
         x = (b - g[2]) / np.maximum(self.bias_bound, 1e-300)  # a zero bound: a bias that is 0
         g[2] = b
         g[0] += self._guard_a * (x * x - g[0])
-        g[1] = np.where(g[0] > GUARD_SWING**2, g[1] + 1.0, 0.0)
+        g[1] = np.maximum(g[1] + g[0] / GUARD_SWING**2 - 1.0, 0.0)
         if np.any(g[1] >= self._guard_steps):
             self.guard_tripped_at = self.updates
             self._bstate[:] = 0.0

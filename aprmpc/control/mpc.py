@@ -106,7 +106,17 @@ class MPCSettings:
         lacks (an elastic joint; :mod:`~aprmpc.control.inertial_estimator`, *the bias
         guard*).
     bias_guard_hold : float
-        How long [s] the bias must ring before the guard trips.
+        How long [s] the bias must ring at ``√2 ×`` the guard's threshold before the guard
+        trips (less when it rings harder; :mod:`~aprmpc.control.inertial_estimator`).
+    guard_detune : float
+        Factor on the input weight ``R`` once the bias guard trips (1: keep it). A bias
+        that rings says the arm has dynamics the model lacks near the loop's bandwidth (an
+        elastic joint, an unmodelled delay); the MPC's own feedback rings there too. ``R``
+        sets that bandwidth, about ``(q/r)^{1/4}`` for the inertia-scaled weights: 32 rad/s
+        at the defaults, 18 rad/s at ten times ``r``. The terminal weight follows (the
+        ancillary cost-to-go with the new ``R``); the tube, the terminal set and every
+        constraint stay as certified (they depend on the ancillary law, not on ``R``).
+        How the default was chosen: docs/ARCHITECTURE.md, *the bias guard*.
     bias_bound : float
         Bound of the bias estimate, as a fraction of each torque limit.
     mass_prior : float
@@ -196,7 +206,8 @@ class MPCSettings:
     bias_order: int = 2
     bias: bool = True
     bias_guard: bool = True
-    bias_guard_hold: float = 1.0
+    bias_guard_hold: float = 0.75
+    guard_detune: float = 10.0
     bias_bound: float = 0.25
     mass_prior: float = 0.5
     lam: float = 0.01
@@ -255,6 +266,8 @@ class MPCSettings:
             val = getattr(self, name)
             if not (np.isfinite(val) and val > 0):
                 raise ValueError(f"{name} must be > 0, got {val}")
+        if not (np.isfinite(self.guard_detune) and self.guard_detune >= 1):
+            raise ValueError(f"guard_detune must be >= 1, got {self.guard_detune}")
         for name in ("bias_bound", "mass_prior", "q_limit_margin", "terminal_bias"):
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0):
@@ -388,6 +401,8 @@ class RobustAdaptiveMPC(Controller):
         self.table.reset(t0)
         self._make_estimator()
         self.qp.reset()
+        self.qp.set_weights(self.R, self.H)
+        self.detuned = False  # guard_detune applied
         self._k_prev = None
         self._prev_stale = False
         self._x_prev = None
@@ -645,15 +660,23 @@ class RobustAdaptiveMPC(Controller):
         # terminal weight
         AK = np.array([smp["AK"] for smp in samples])
         Ks = np.array([smp["K"] for smp in samples])
-        if s.terminal_weight == "ancillary":
-            self.H, self.terminal_gamma = ancillary_terminal_weight(g, self.Q, self.R, Ks, AK)
-        else:
+        def terminal_weight(R: np.ndarray) -> tuple[np.ndarray, float]:
+            if s.terminal_weight == "ancillary":
+                return ancillary_terminal_weight(g, self.Q, R, Ks, AK)
             tab.ensure(0)
             r0 = tab.rows(0, 1).start
-            self.H, _ = lqr(tab.A[r0], tab.B[r0], self.Q, self.R)
-            self.terminal_gamma = float("nan")
+            return lqr(tab.A[r0], tab.B[r0], self.Q, R)[0], float("nan")
+
+        self.H, self.terminal_gamma = terminal_weight(self.R)
         self._make_qp(samples)
         self.qp.set_terminal_weight(self.H)
+        # the weights once the bias guard trips (guard_detune): computed now, swapped in
+        # one step
+        self.detuned_weights = None
+        if s.guard_detune > 1 and s.bias_guard and s.estimator in ("physical", "bias") \
+                and (s.bias or s.estimator == "bias"):
+            R_d = self.R * s.guard_detune
+            self.detuned_weights = (R_d, terminal_weight(R_d)[0])
 
     def _make_qp(self, samples: list[dict]) -> None:
         """The braking rows and the QP. ``v + c q ∈ [c q_min, c q_max]`` per joint, with
@@ -853,6 +876,10 @@ class RobustAdaptiveMPC(Controller):
                 self.inertial.update(self._x_prev, x, self._tau_prev)
                 if self._adapt_ids:
                     self._push_estimate(k)
+                if self.inertial.guard_tripped_at >= 0 and not self.detuned \
+                        and self.detuned_weights is not None:
+                    self.qp.set_weights(*self.detuned_weights)
+                    self.detuned = True
             elif paired and self.estimator is not None:
                 self.estimator.update(self._phi, x - self._x_pred_paper)
         c1 = clock()

@@ -108,7 +108,8 @@ MPC_OPTIONS = {
     "bias_order": 2,          # the bias and its rate (a ramp)
     "bias": True,
     "bias_guard": True,       # the bias off when it rings at an unmodelled resonance
-    "bias_guard_hold": 1.0,   # [s] of ringing before the guard trips
+    "bias_guard_hold": 0.75,  # [s] of ringing (at 1.4x its threshold) before the guard trips
+    "guard_detune": 10.0,     # R x 10 once the guard has tripped
     "bias_bound": 0.25,       # share of each torque limit
     "mass_prior": 0.5,        # prior std of the payload mass, share of the arm's mass
     "lam": LAMBDA,            # eq. 16's gain (only with estimator = "paper")
