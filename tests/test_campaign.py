@@ -454,6 +454,25 @@ def test_cli_rerun_and_usage_errors(done, tmp_path, capsys):
     assert main(["--runs", "3"]) == 2
 
 
+def test_cli_seed_draws_other_scenarios_from_the_same_file(small, done, tmp_path):
+    """``--seed`` replaces the file's campaign seed (a held-out check): the campaign is
+    stored with it, its runs are other runs (no id shared), and a rerun of one reproduces
+    it from its row."""
+    import json
+
+    from aprmpc.cli.campaign import main
+
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL)
+    out = tmp_path / "heldout"
+    assert main(["--config", str(cfg), "--out", str(out), "--seed", str(small.seed + 1),
+                 "--runs", "1", "--workers", "0", "--quiet"]) == 0
+    assert json.loads((out / "campaign.json").read_text())["spec"]["seed"] == small.seed + 1
+    rows = dataset.read_table(out / "runs").to_pylist()
+    assert rows and not {r["run_id"] for r in rows} & {r["run_id"] for r in done[1]}
+    assert main(["--rerun", str(out), rows[0]["run_id"]]) == 0
+
+
 def test_scoreboard_lists_every_controller_and_a_rerun_command(done):
     """The scoreboard has a row per controller, the worst runs' rerun commands, the
     targets section and figures that exist."""

@@ -473,8 +473,9 @@ def render(out: str | Path, figure_dir: str | Path | None = None,
         "no fault.", part_table(rows, controllers),
         "## The bias guard",
         "APRMPC's and offset-free MPC's bias is switched off for the rest of a run when it "
-        "rings at a resonance the model lacks (`bias_guard`, "
-        "aprmpc/control/inertial_estimator.py): the runs where that happened.",
+        "rings at a resonance the model lacks, and the MPC then runs with its input weight "
+        "times `guard_detune` (`bias_guard`, aprmpc/control/inertial_estimator.py): the runs "
+        "where that happened.",
         guard_table(rows, controllers),
         "## Failures", failure_table(rows),
         "## Worst runs",

@@ -6,6 +6,7 @@ Examples::
     python scripts/campaign.py --config campaigns/default.toml --out campaign/ --runs 50 --workers 1
     python scripts/campaign.py --config campaigns/default.toml --out campaign/ \\
         --scheduler tcp://10.0.0.5:8786
+    python scripts/campaign.py --config campaigns/default.toml --out heldout/ --seed 7 --runs 100
     python scripts/campaign.py --rerun campaign/ 3f2a9c0d1e4b5a6f --record runs/
     python scripts/campaign.py --scoreboard campaign/ --docs
 
@@ -17,6 +18,7 @@ rerun disagrees with its row), 2 usage error, 130 interrupted (finished runs are
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import shutil
 import sys
@@ -33,6 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (dataset, scoreboard, figures)")
     p.add_argument("--runs", type=int, default=None,
                    help="scenarios per arm (each run by every controller); default: the file's")
+    p.add_argument("--seed", type=int, default=None,
+                   help="campaign seed; default: the file's (another seed draws other "
+                        "scenarios from the same distributions: a held-out check)")
     p.add_argument("--scheduler", default=None,
                    help="address of an existing dask scheduler, e.g. tcp://HOST:8786")
     p.add_argument("--workers", type=int, default=None,
@@ -156,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"campaign: error: {exc}", file=sys.stderr)
         return 2
+    if args.seed is not None:
+        spec = dataclasses.replace(spec, seed=args.seed)
     try:
         C.run_campaign(spec, args.out, runs_per_arm=args.runs, scheduler=args.scheduler,
                        workers=args.workers, resume=not args.no_resume,
