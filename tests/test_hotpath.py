@@ -138,8 +138,9 @@ def test_every_arm_steps_the_same_on_both_backends(ext, arms, name):
 
 @pytest.mark.parametrize("estimator", ["physical", "bias"])
 def test_the_bias_guard_trips_at_the_same_step_on_both_backends(ext, arms, estimator):
-    """An elastic UR5 whose bias rings: the guard trips (after 1.1–1.8 s) at the same update on
-    both backends, and the runs agree before and after it."""
+    """An elastic UR5 whose bias rings: the guard trips (within 1 s) at the same update on
+    both backends, both swap in the detuned weights (``guard_detune``), and the runs agree
+    before and after it."""
     robot = _arm(arms, "ur5")
     cfg = elastic_config(robot, 30.5, 0.4, 0.72)
     # a ringing loop solves soft QPs whose iteration counts depend on round-off: torques,
@@ -152,6 +153,7 @@ def test_the_bias_guard_trips_at_the_same_step_on_both_backends(ext, arms, estim
     assert [g["bias_on"] for g in lp] == [g["bias_on"] for g in lc]
     assert 0 < cp.inertial.guard_tripped_at < 200
     assert cc.inertial.guard_tripped_at == cp.inertial.guard_tripped_at
+    assert cp.detuned and cc.detuned
     np.testing.assert_array_equal(cc.inertial.bias, 0.0)
 
 
