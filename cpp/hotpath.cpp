@@ -30,7 +30,7 @@ Names::Names()
       prepare(name("prepare")), grid_index(name("_grid_index")),
       safe_torque(name("_safe_torque")), copy(name("copy")),
       step_last_x(name("_step_last_x")), stale(name("_stale")),
-      measurement_stale(name("measurement_stale")), detuned(name("detuned")) {}
+      measurement_stale(name("measurement_stale")) {}
 const Names& names() {
   static const Names n;
   return n;
@@ -526,8 +526,7 @@ void Hotpath::detune() {
   cs.Rs = detuned_Rs_;
   cond_ = std::make_unique<Condenser>(cs);
   prepared_k_ = -1;
-  detune_ = false;
-  py::set_bool(ctrl_.ptr(), py::names().detuned, true);
+  detune_ = false;  // (ctrl.detuned follows from the mirrored guard_tripped_at)
 }
 
 void Hotpath::ensure_matrices() {

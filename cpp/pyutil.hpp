@@ -55,7 +55,7 @@ struct Names {
       *demand, *k_prev, *step_last_t, *step_last_tau, *step_last_q, *fallbacks, *relaxations,
       *soft_solves, *w_exits, *certificate_violations, *base, *end, *ref_end, *cap, *computed,
       *updates, *changes, *guard_tripped_at, *prepare, *grid_index, *safe_torque, *copy, *step_last_x, *stale,
-      *measurement_stale, *detuned;
+      *measurement_stale;
   Names();
 };
 const Names& names();

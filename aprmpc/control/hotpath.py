@@ -271,7 +271,7 @@ def spec(ctrl) -> dict:
         "timings": ctrl.timings,
     }
     dw = ctrl.detuned_weights
-    d["detune"] = dw is not None and not ctrl.detuned
+    d["detune"] = dw is not None and not ctrl.detuned  # built at reset(): not yet tripped
     if d["detune"]:
         d["detuned_Rs"], d["detuned_H"] = _f(dw[0] * qp._scale), _f(dw[1] * qp._scale)
     # the bias term of the terminal check in _check_row: bias_term if an estimator runs

@@ -241,6 +241,12 @@ class MPCSettings:
     backend: str = "auto"
     qp: QPSettings | None = None
 
+    @property
+    def estimates_bias(self) -> bool:
+        """Whether the controller estimates a torque bias (the bias estimator alone, or
+        with the physical parameters and ``bias`` on)."""
+        return self.estimator == "bias" or (self.estimator == "physical" and self.bias)
+
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad field."""
         if not (isinstance(self.Np, (int, np.integer)) and self.Np >= 1):
@@ -401,8 +407,7 @@ class RobustAdaptiveMPC(Controller):
         self.table.reset(t0)
         self._make_estimator()
         self.qp.reset()
-        self.qp.set_weights(self.R, self.H)
-        self.detuned = False  # guard_detune applied
+        self.qp.set_weights(self.R, self.H)  # the nominal ones (a run may have detuned)
         self._k_prev = None
         self._prev_stale = False
         self._x_prev = None
@@ -445,6 +450,13 @@ class RobustAdaptiveMPC(Controller):
                      sensor_noise_v: float | np.ndarray = 0.0) -> None:
         super().set_observer(sensor_noise_q, sensor_noise_v)
         hotpath.bind_step(self)
+
+    @property
+    def detuned(self) -> bool:
+        """Whether the MPC runs with the detuned weights (``guard_detune``): the bias guard
+        tripped in this run and there are detuned weights."""
+        return (self.detuned_weights is not None and self.inertial is not None
+                and self.inertial.guard_tripped_at >= 0)
 
     def _build(self, t0: float) -> None:
         """Certify the tube, the terminal set and the reference projection along the
@@ -673,8 +685,7 @@ class RobustAdaptiveMPC(Controller):
         # the weights once the bias guard trips (guard_detune): computed now, swapped in
         # one step
         self.detuned_weights = None
-        if s.guard_detune > 1 and s.bias_guard and s.estimator in ("physical", "bias") \
-                and (s.bias or s.estimator == "bias"):
+        if s.guard_detune > 1 and s.bias_guard and s.estimates_bias:
             R_d = self.R * s.guard_detune
             self.detuned_weights = (R_d, terminal_weight(R_d)[0])
 
@@ -803,7 +814,7 @@ class RobustAdaptiveMPC(Controller):
             self.inertial = InertialEstimator(
                 self.robot.model, block, self.Ts, memory=s.param_memory,
                 change_memory=min(s.change_memory, s.param_memory),
-                bias=s.bias or s.estimator == "bias", bias_bandwidth=s.bias_bandwidth,
+                bias=s.estimates_bias, bias_bandwidth=s.bias_bandwidth,
                 bias_order=s.bias_order, bias_guard=s.bias_guard,
                 guard_hold=max(s.bias_guard_hold, self.Ts),
                 bias_bound=self.bias_max, noise=Mii)
@@ -876,10 +887,9 @@ class RobustAdaptiveMPC(Controller):
                 self.inertial.update(self._x_prev, x, self._tau_prev)
                 if self._adapt_ids:
                     self._push_estimate(k)
-                if self.inertial.guard_tripped_at >= 0 and not self.detuned \
-                        and self.detuned_weights is not None:
-                    self.qp.set_weights(*self.detuned_weights)
-                    self.detuned = True
+                if self.detuned_weights is not None \
+                        and self.inertial.guard_tripped_at == self.inertial.updates - 1:
+                    self.qp.set_weights(*self.detuned_weights)  # the guard tripped just now
             elif paired and self.estimator is not None:
                 self.estimator.update(self._phi, x - self._x_pred_paper)
         c1 = clock()
