@@ -50,7 +50,7 @@ Estimator::Estimator(const EstimatorSpec& spec, PyObject* nominal_model)
   sc_ = Vec::Ones(p);
   step_ = Vec::Zero(p);
   col_ = Vec::Zero(s.order);
-  guard = RowMat::Zero(3, n);
+  guard = RowMat::Zero(6, n);
   for (size_t j = 0; j < s.rest.size(); ++j) rest_pi0_[j] = s.pi_all0[s.rest[j]];
   theta = Vec::Zero(p);
   P = RowMat::Zero(p, p);
@@ -218,11 +218,19 @@ void Estimator::watch() {  // InertialEstimator._watch
   const int n = s.n;
   bool trip = false;
   for (int i = 0; i < n; ++i) {
-    const double x = (bstate(0, i) - guard(2, i)) / std::max(s.bias_bound[i], 1e-300);
-    guard(2, i) = bstate(0, i);
+    const double b = bstate(0, i), unit = s.guard_unit[i];
+    const double x = (b - guard(2, i)) / std::max(s.bias_bound[i], 1e-300);
+    guard(2, i) = b;
     guard(0, i) += s.guard_a * (x * x - guard(0, i));
     guard(1, i) = std::max(0.0, guard(1, i) + guard(0, i) / s.guard_swing2 - 1.0);
-    if (guard(1, i) >= s.guard_steps) trip = true;
+    const double end = (b >= unit ? 1.0 : 0.0) - (b <= -unit ? 1.0 : 0.0);
+    guard(4, i) += 1.0;
+    if (end != 0.0 && end != guard(3, i)) {
+      guard(5, i) = (guard(3, i) != 0.0 && guard(4, i) <= s.guard_gap) ? guard(5, i) + 1.0 : 0.0;
+      guard(3, i) = end;
+      guard(4, i) = 0.0;
+    }
+    if (guard(1, i) >= s.guard_steps || guard(5, i) >= s.guard_reversals) trip = true;
   }
   if (trip) {
     tripped_at = updates;

@@ -20,11 +20,13 @@ struct EstimatorSpec {
   int n = 0, p = 0, order = 1, hold_steps = 1, block = 0;  // block: 0 none, 1 payload, 2 bodies
   double Ts = 0.01, forget_slow = 1, forget_fast = 1, change_ratio = 25, floor_ratio = 4, a_fast = 0, a_slow = 0;
   bool has_bias = true;
-  // the bias guard (InertialEstimator._watch): on, samples the swing must last, the
-  // average's factor and the squared swing that trips it
+  // the bias guard (InertialEstimator._watch): on, the accumulated excess that trips it
+  // [samples], the average's factor and the squared swing; its unit per joint, the samples
+  // within which a reversal counts and the reversals that trip it
   bool guard = false;
-  int guard_steps = 1;
+  int guard_steps = 1, guard_gap = 1, guard_reversals = 1;
   double guard_a = 0, guard_swing2 = 0;
+  Vec guard_unit;
   std::vector<int> cols, rest;  // regressor columns of the adapted bodies / of the others
   Vec pi_all0, R_diag, p0_diag, bias_bound;
   RowMat F;  // (order x order)
@@ -46,7 +48,7 @@ class Estimator {
   RowMat P, dpi, bstate;                  // bstate: (order, n); row 0 is the bias
   double e_fast = 0, e_slow = 0;
   long updates = 0, changes = 0, hold = 0;
-  RowMat guard;           // (3, n): mean squared change / b̄², samples above, last bias
+  RowMat guard;           // (6, n): InertialEstimator._guard's rows
   long tripped_at = -1;   // the update that switched the bias off (-1: on)
   // one update with the sample x0 -> x1 under tau (2n, 2n, n); sets last_residual (the
   // a-priori torque residual y - Y_S pi - b)

@@ -267,6 +267,9 @@ Hotpath::Hotpath(nb::dict d) {
     es.guard_steps = static_cast<int>(i64(d, "est_guard_steps"));
     es.guard_a = f64(d, "est_guard_a");
     es.guard_swing2 = f64(d, "est_guard_swing2");
+    es.guard_unit = vec(d, "est_guard_unit", n);
+    es.guard_gap = static_cast<int>(i64(d, "est_guard_gap"));
+    es.guard_reversals = static_cast<int>(i64(d, "est_guard_reversals"));
     es.cols = ints(d, "est_cols");
     es.rest = ints(d, "est_rest");
     es.pi_all0 = vec(d, "est_pi_all0");
@@ -299,7 +302,7 @@ Hotpath::Hotpath(nb::dict d) {
     est_->updates = i64(d, "est_updates");
     est_->changes = i64(d, "est_changes");
     est_->hold = i64(d, "est_hold");
-    est_->guard = mat(d, "est_guard_state", 3, n);
+    est_->guard = mat(d, "est_guard_state", 6, n);
     est_->tripped_at = i64(d, "est_tripped_at");
     tripped_seen_ = est_->tripped_at;
     est_theta_ = shared(d, "est_theta", es.p);
@@ -307,7 +310,7 @@ Hotpath::Hotpath(nb::dict d) {
     est_bstate_ = shared(d, "est_bstate", static_cast<long>(es.order) * n);
     est_pi_ = shared(d, "est_pi", pcs);
     est_resid_ = shared(d, "est_last_residual", n);
-    est_guard_ = shared(d, "est_guard_state", 3L * n);
+    est_guard_ = shared(d, "est_guard_state", 6L * n);
     pi_tab_ = est_->pi;
   }
 
@@ -410,7 +413,7 @@ void Hotpath::mirror_estimator() {
   }
   MapM(est_bstate_.data(), e.s.order, n_) = e.bstate;
   MapV(est_resid_.data(), n_) = e.last_residual;
-  MapM(est_guard_.data(), 3, n_) = e.guard;
+  MapM(est_guard_.data(), 6, n_) = e.guard;
   if (e.tripped_at != tripped_seen_) {
     py::set_long(inertial_obj_.ptr(), N.guard_tripped_at, e.tripped_at);
     tripped_seen_ = e.tripped_at;

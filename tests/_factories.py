@@ -54,6 +54,18 @@ def elastic_config(robot: aprmpc.RobotModel, w_e: float, zeta: float, ratio: flo
                               motor_inertia=ratio * J)
 
 
+def elastic_tail_rmse(robot: aprmpc.RobotModel, controller: str,
+                      elastic: tuple = (30.5, 0.4, 0.72), duration: float = 4.0, **options):
+    """``(tail RMSE [rad], controller)``: the factory controller ``controller`` (with
+    ``options``) tracking ``robot``'s default reference from rest for ``duration`` s on
+    the plant of :func:`elastic_config` ``(robot, *elastic)``."""
+    ctrl = aprmpc.make_controller(controller, robot, aprmpc.default_reference(robot), TS,
+                                  **options)
+    rec = run_plant(ctrl, elastic_config(robot, *elastic), duration=duration)
+    e = (rec.q - rec.q_ref)[tail(rec)]
+    return float(np.sqrt(np.mean(e**2))), ctrl
+
+
 def tail(record: aprmpc.RunRecord) -> np.ndarray:
     """Mask of the second half of a run (after the start-at-rest transient)."""
     return record.t >= 0.5 * (record.t[-1] + (record.t[1] - record.t[0]))

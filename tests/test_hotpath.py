@@ -141,7 +141,8 @@ def test_the_bias_guard_trips_at_the_same_step_on_both_backends(ext, arms, estim
     """An elastic UR5 whose bias rings: the guard trips (within 1 s) at the same update on
     both backends, both swap in the detuned weights (``guard_detune``), and the runs agree
     before and after it."""
-    robot = _arm(arms, "ur5")
+    arm = "ur5"
+    robot = _arm(arms, arm)
     cfg = elastic_config(robot, 30.5, 0.4, 0.72)
     # a ringing loop solves soft QPs whose iteration counts depend on round-off: torques,
     # statuses and flags are compared, not the counts (_assert_same_run compares them)
@@ -425,6 +426,40 @@ def test_estimator_updates_match_the_python_estimator(ext, arms, name, settings)
         x = x1
     if settings.get("estimator") != "bias":  # the bias filter alone detects no change
         assert py.changes >= 1
+
+
+@pytest.mark.parametrize("name", ["xarm7", "so100"])
+def test_the_guard_rules_match_the_python_estimator(ext, arms, name):
+    """A residual ringing at 8 Hz through ±3 of each joint's reversal ends ``±guard_unit``
+    (the inertia's on these light arms, below the bias bound) plus noise: the C++
+    estimator's guard state (swing average and excess, the last end, the samples since,
+    the reversals) follows InertialEstimator's at every update, and both trip at the same
+    update by the reversal rule. (An elastic xArm7 in closed loop is not compared: one of
+    its hard QPs takes ~1100 ProxQP iterations, which the two builds stop at points up to
+    2e-6 of the torque apart, varying from run to run.)"""
+    from aprmpc.control.inertial_estimator import GUARD_REVERSALS
+
+    robot = _arm(arms, name)
+    ref = aprmpc.default_reference(robot)
+    cpp = aprmpc.APRMPC(robot, ref, TS, backend="cpp")
+    py = aprmpc.APRMPC(robot, ref, TS, backend="python").inertial
+    assert np.any(py.guard_unit < py.bias_bound)
+    rng = np.random.default_rng(3)
+    n = robot.nv
+    x = np.concatenate([robot.q_home, np.zeros(n)])
+    g = robot.gravity(robot.q_home)
+    for k in range(100):
+        ring = 3.0 * py.guard_unit * np.sign(np.sin(2 * np.pi * 8.0 * k * TS + 0.3))
+        tau = g + ring + 0.1 * py.guard_unit * rng.standard_normal(n)
+        py.update(x, x, tau)
+        cpp._hotpath.estimator_update(x, x, tau)
+        est = cpp.inertial
+        np.testing.assert_allclose(est._guard, py._guard, rtol=1e-10, atol=1e-10, err_msg=k)
+        np.testing.assert_allclose(est._bstate, py._bstate, rtol=1e-10,
+                                   atol=1e-10 * np.abs(py._bstate).max(initial=1e-12))
+        assert est.guard_tripped_at == py.guard_tripped_at
+    assert 0 < py.guard_tripped_at < 40
+    assert py._guard[5].max() >= GUARD_REVERSALS
 
 
 # ------------------------------------------------------------------------------ behaviour

@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from _factories import TS, closed_loop, elastic_config, run_plant, tail
+from _factories import TS, closed_loop, elastic_tail_rmse, run_plant
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import aprmpc
 from aprmpc.control.inertial_estimator import (
+    GUARD_REVERSALS,
     GUARD_SWING,
     BodyBlock,
     InertialEstimator,
@@ -273,16 +274,24 @@ def _swing(b, bound):
     return np.sqrt(np.mean(np.diff(b[-300:], axis=0) ** 2, axis=0)) / bound
 
 
-def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link):
+@pytest.mark.parametrize(("f", "rule", "by"), [(10.0, "reversals", 0.3), (25.0, "swing", None)])
+def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link, f, rule, by):
     """A residual reversing at 10 Hz (a resonance, far above the filter's 20 rad/s) across
-    twice the bound swings the bias through its range: the guard trips once the swing's
-    accumulated excess reaches ``guard_hold`` (0.75 s; 0.97 s after the start here, with
-    the 0.25-s average's rise), the bias is zero from then on whatever comes; without the
-    guard it keeps swinging."""
-    ring = _square(three_link, 10.0, 2.0)
+    twice the bound swings the bias from one bound to the other every 5 samples: the
+    reversal rule trips after three of them (0.19 s). At 25 Hz the bias swings through
+    0.9 of its range without reaching the bounds: the swing's accumulated excess trips the
+    guard once it reaches ``guard_hold`` (0.75 s; 0.66 s after the start here, with the
+    0.25-s average's rise). Either way the bias is zero from then on whatever comes;
+    without the guard it keeps swinging."""
+    ring = _square(three_link, f, 2.0)
     est = _estimator(three_link, None)
     b = _drive(est, three_link, ring, 3.0)
-    assert est.guard_hold / TS <= est.guard_tripped_at <= (est.guard_hold + 0.5) / TS
+    if rule == "reversals":
+        assert 0 < est.guard_tripped_at <= by / TS
+        assert est._guard[5].max() >= GUARD_REVERSALS
+    else:
+        assert 0.5 * est.guard_hold / TS <= est.guard_tripped_at <= (est.guard_hold + 0.5) / TS
+        assert est._guard[5].max() == 0  # not the reversals: the bias never reached a bound
     assert np.all(b[est.guard_tripped_at:] == 0.0)
     off = _estimator(three_link, None, bias_guard=False)
     b_off = _drive(off, three_link, ring, 4.0)
@@ -290,12 +299,15 @@ def test_the_guard_trips_on_a_ringing_bias_and_switches_it_off(three_link):
     assert _swing(b_off, 0.2 * three_link.tau_max).max() > GUARD_SWING  # the premise
 
 
-@pytest.mark.parametrize("case", ["step", "sine", "short burst", "noise"])
+@pytest.mark.parametrize("case", ["step", "sine", "square", "short burst", "noise"])
 def test_the_guard_leaves_a_bias_that_is_an_estimate(three_link, case):
     """What a bias is for does not trip the guard: a constant torque from 0.5 s (a payload,
-    a torque loss); a 2.5-Hz sinusoid across the bound; the ringing of the previous test
-    for 0.5 s only (a fault's transient: the 0.25-s average rises slowly, and the excess
-    accumulates to 0.26 s of ``guard_hold``'s 0.75); measurement noise as the
+    a torque loss); a 2.5-Hz sinusoid across the bound; a 2.5-Hz square wave across twice
+    the bound (the bias crosses from bound to bound in 0.06 s, but stays at each for a
+    half-period of 0.2 s > 2/ω_b: a rule timing the crossings, not the arrivals, trips
+    here); the 25-Hz ringing of the previous test for 0.5 s only (a fault's transient: the
+    0.25-s average rises slowly, and the excess accumulates to a fraction of
+    ``guard_hold``'s 0.75 s); measurement noise as the
     finite-difference acceleration makes it (differenced white noise) that swings the bias
     by 0.1–0.3 of its bound per sample, as the noisy campaign runs did on which a 10 %
     threshold tripped (its spells above 30 % last up to 0.8 s: a rule that trips on 0.5 s
@@ -306,7 +318,8 @@ def test_the_guard_leaves_a_bias_that_is_an_estimate(three_link, case):
     dist = {
         "step": lambda t: 0.8 * bound * (t >= 0.5),
         "sine": lambda t: bound * np.sin(2 * np.pi * 2.5 * t),
-        "short burst": _square(three_link, 10.0, 2.0, t_end=0.5),
+        "square": _square(three_link, 2.5, 2.0),
+        "short burst": _square(three_link, 25.0, 2.0, t_end=0.5),
         "noise": lambda t: 0.8 * bound * (w[round(t / TS) + 1] - w[round(t / TS)]),
     }[case]
     est = _estimator(three_link, None)
@@ -329,18 +342,9 @@ def test_the_guard_stops_the_bias_ringing_with_an_elastic_joint(robots, arm, ela
     within 2× of that MPC. On the same arm without the spring (``disturbed``) the guard
     does not trip."""
     robot = robots[arm]
-    ref = aprmpc.default_reference(robot)
-    cfg = elastic_config(robot, *elastic)
-
-    def tail_rmse(name, **kw):
-        ctrl = aprmpc.make_controller(name, robot, ref, TS, **kw)
-        rec = run_plant(ctrl, cfg, duration=4.0)
-        e = (rec.q - rec.q_ref)[tail(rec)]
-        return float(np.sqrt(np.mean(e**2))), ctrl
-
-    guarded, ctrl = tail_rmse("aprmpc")
-    unguarded, _ = tail_rmse("aprmpc", bias_guard=False)
-    plain, _ = tail_rmse("mpc")
+    guarded, ctrl = elastic_tail_rmse(robot, "aprmpc", elastic)
+    unguarded, _ = elastic_tail_rmse(robot, "aprmpc", elastic, bias_guard=False)
+    plain, _ = elastic_tail_rmse(robot, "mpc", elastic)
     assert ctrl.inertial.guard_tripped_at > 0
     assert unguarded >= 3.0 * plain
     assert guarded <= 2.0 * plain
@@ -361,23 +365,51 @@ def test_a_tripped_guard_slows_the_mpc_down(robots, arm, elastic, backend):
     about MPC's. UR5: 1.0e-3 and 1.4e-3 against 2.6e-2 and 1.4e-2 (measured); the
     paper's arm: 4.3e-2 against 7.0e-2, so its bound is 0.7×."""
     robot = robots[arm]
-    ref = aprmpc.default_reference(robot)
-    cfg = elastic_config(robot, *elastic)
-
-    def tail_rmse(**kw):
-        ctrl = aprmpc.make_controller("aprmpc", robot, ref, TS, backend=backend, **kw)
-        rec = run_plant(ctrl, cfg, duration=4.0)
-        e = (rec.q - rec.q_ref)[tail(rec)]
-        return float(np.sqrt(np.mean(e**2))), ctrl
-
-    detuned, ctrl = tail_rmse()
-    kept, ctrl_kept = tail_rmse(guard_detune=1.0)
+    detuned, ctrl = elastic_tail_rmse(robot, "aprmpc", elastic, backend=backend)
+    kept, ctrl_kept = elastic_tail_rmse(robot, "aprmpc", elastic, backend=backend,
+                                        guard_detune=1.0)
     assert 0 < ctrl.inertial.guard_tripped_at < 1.0 / TS
     assert ctrl.detuned and not ctrl_kept.detuned
     if backend == "python":
         R = ctrl.qp.Rbar[: robot.nv, : robot.nv] / ctrl.qp._scale
         assert np.allclose(R, ctrl.cfg.guard_detune * ctrl.R, rtol=1e-12, atol=0)
     assert detuned <= (0.7 if arm == "three_link" else 1 / 3) * kept
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("arm", "controller"), [("ur3", "aprmpc"), ("xarm7", "aprmpc"),
+                                                 ("z1", "ofmpc"), ("so100", "ofmpc")])
+def test_the_reversal_rule_catches_a_bias_loop_that_diverges_in_a_few_periods(
+        arm, controller, monkeypatch):
+    """Light arms with an elastic joint (30.5 rad/s, ζ 0.4, motor inertia 0.72 J): the bias
+    loop rings at the free resonance (~47 rad/s) and loses the arm within 0.3 s, before the
+    swing rule's 0.25-s average has risen. The reversal rule, counting the bias's swings
+    between ``±u`` with ``u = min(b̄, M_ii · GUARD_ACCEL)``, trips within 0.4 s and the
+    controller then tracks within 2× of MPC without a bias. Without the rule the run is
+    lost (tail error > 0.1 rad); with the rule but ``u = b̄`` (the bound is 10–3000× the
+    wrists' ``M_ii · 100 rad/s²`` there) it is lost too, except on the xArm7."""
+    import aprmpc.control.inertial_estimator as ie
+    import aprmpc.control.mpc as mpc_module
+
+    robot = aprmpc.load_robot(arm)
+    plain, _ = elastic_tail_rmse(robot, "mpc")
+    guarded, ctrl = elastic_tail_rmse(robot, controller)
+    est = ctrl.inertial
+    Mii = np.diag(robot.mass_matrix(robot.q_home))
+    np.testing.assert_allclose(est.guard_unit, np.minimum(est.bias_bound, 100.0 * Mii))
+    assert np.any(est.guard_unit < 0.1 * est.bias_bound)  # the premise: a light arm
+    assert 0 < est.guard_tripped_at <= 0.4 / TS
+    assert est._guard[5].max() >= GUARD_REVERSALS  # tripped by the reversals
+    assert guarded <= 2.0 * plain
+    with monkeypatch.context() as m:
+        m.setattr(ie, "GUARD_REVERSALS", 10**9)
+        without, _ = elastic_tail_rmse(robot, controller)
+    assert not without <= 0.1  # (NaN: lost too)
+    if arm != "xarm7":
+        monkeypatch.setattr(mpc_module, "GUARD_ACCEL", np.inf)
+        in_bound, ctrl = elastic_tail_rmse(robot, controller)
+        assert np.array_equal(ctrl.inertial.guard_unit, ctrl.inertial.bias_bound)
+        assert not in_bound <= 0.1
 
 
 @pytest.mark.parametrize("arm", list(aprmpc.KNOWN_ROBOTS))

@@ -317,13 +317,15 @@ def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
     limits makes the hard QP infeasible; the first such step iterates to max_iter (500) in
     every hard solve it tries, a later one to 15 while one of the last ``failure_memory`` steps
     failed (here 3, even after solved steps between), and to 500 again once that many steps
-    solved."""
+    solved. (The bias guard is off: bias estimates from states that jump to 5 v_max and
+    back swing from bound to bound, which trips its reversal rule and detunes the MPC.)"""
     from aprmpc.control import hotpath
 
     if backend == "cpp" and not hotpath.available():
         pytest.skip("aprmpc._hotpath is not built")
     ref = aprmpc.PaperReference()
-    ctrl = APRMPC(three_link, ref, 0.01, backend=backend, qp=QPSettings(failure_memory=3))
+    ctrl = APRMPC(three_link, ref, 0.01, backend=backend, qp=QPSettings(failure_memory=3),
+                  bias_guard=False)
     ctrl.reset(0.0)
     x = np.concatenate([ref(0.0)[0], np.zeros(3)])
     bad = x.copy()

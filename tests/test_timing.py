@@ -118,12 +118,18 @@ def test_one_sample_of_delay_is_lost_blind_and_tracked_when_known(robots, arm):
 
 def test_a_30_ms_lag_is_lost_blind_and_tracked_when_known(panda):
     """Offset-free MPC on the Panda with a 30 ms actuator lag: the arm is lost blind (tail
-    error above 0.1 rad) and tracked to 1e-4 rad with the lag inverted, its time constant
-    known only to 20 % (the campaign's lag_model_factor range)."""
+    error above 0.1 rad; the bias guard off) and tracked to 1e-4 rad with the lag inverted,
+    its time constant known only to 20 % (the campaign's lag_model_factor range). Blind
+    with the guard on, the bias rings from end to end of its reversal range, the guard
+    trips and the detuned MPC without a bias keeps the arm (measured: 8.1e-4 rad)."""
     ref = aprmpc.default_reference(panda)
     cfg = PlantConfig(actuator_lag=0.03)
-    blind = aprmpc.run(aprmpc.make_controller("ofmpc", panda, ref, TS), Plant(panda, cfg), 4.0)
+    blind = aprmpc.run(aprmpc.make_controller("ofmpc", panda, ref, TS, bias_guard=False),
+                       Plant(panda, cfg), 4.0)
     assert not blind.meta["metrics"]["rmse_tail"] < 0.1
+    guarded = aprmpc.make_controller("ofmpc", panda, ref, TS)
+    rec = aprmpc.run(guarded, Plant(panda, cfg), 4.0)
+    assert guarded.inertial.guard_tripped_at > 0 and rec.meta["metrics"]["rmse_tail"] < 1e-2
     for told in (0.024, 0.036):
         ctrl = aprmpc.make_controller("ofmpc", panda, ref, TS, actuator_lag=told)
         rec = aprmpc.run(ctrl, Plant(panda, cfg), 4.0)

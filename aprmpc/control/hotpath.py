@@ -299,7 +299,7 @@ def spec(ctrl) -> dict:
 def _estimator_spec(est, Ts: float) -> dict:
     """The constants and the state of an :class:`InertialEstimator` (the state arrays are
     written in place by the C++ step)."""
-    from .inertial_estimator import FLOOR_RATIO, GUARD_SWING, PayloadBlock
+    from .inertial_estimator import FLOOR_RATIO, GUARD_REVERSALS, GUARD_SWING, PayloadBlock
 
     block = est.block
     if est.last_residual.base is not None or not est.last_residual.flags.writeable:
@@ -324,6 +324,8 @@ def _estimator_spec(est, Ts: float) -> dict:
         "est_hold": int(est._hold),
         "est_guard": bool(est.bias_guard), "est_guard_steps": int(est._guard_steps),
         "est_guard_a": float(est._guard_a), "est_guard_swing2": GUARD_SWING**2,
+        "est_guard_unit": _f(est.guard_unit), "est_guard_gap": int(est._guard_gap),
+        "est_guard_reversals": GUARD_REVERSALS,
         "est_guard_state": est._guard, "est_tripped_at": int(est.guard_tripped_at),
     }
     if isinstance(block, PayloadBlock):

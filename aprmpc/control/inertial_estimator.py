@@ -41,21 +41,42 @@ arm has dynamics the model lacks near the filter's bandwidth (an elastic joint: 
 between motor and link, a resonance of 5–15 Hz) that loop can lose its damping and ring —
 the bias then swings through its whole range every few samples while the controller
 without a bias is stable (ad hoc, the campaign's elastic UR5 runs: tail error 0.1 rad with
-the bias, 1e-3 without it). A loop that diverges before the bias rings is not caught
+the bias, 1e-3 without it). A loop that diverges before the guard trips is not caught
 (docs/ARCHITECTURE.md, *the bias guard*).
 
-The guard watches the rms change of each joint's bias per sample, ``s`` (a share of its
-bound, averaged over ``GUARD_MEMORY`` = 0.25 s), and accumulates its excess over
-``GUARD_SWING`` = 30 %: ``S ← max(0, S + s²/GUARD_SWING² − 1)`` per sample (a CUSUM). When
-``S·T_s`` reaches ``guard_hold`` (0.75 s by default) the guard trips: the bias of every
-joint is set to zero and stays off until ``reset()`` (the loops are coupled; switching one
-joint off left the next ringing), and the MPC slows its own loop
-(``MPCSettings.guard_detune``): what rang the bias rings its feedback too. A swing of
-``√2 · 30 %`` trips it in ``guard_hold``, a swing through the whole bound (``s`` near 1) in
-a tenth of that, and a swing that stays below 30 % on average — noise — only in a spell
-that cannot last: ``S`` drifts back to 0. A bias that stays within ``±b̄`` and changes by
-0.3 b̄ per sample, rms, oscillates at ``≳ 0.3·√2/(2π T_s)`` (7 Hz at 100 Hz), far above
-the filter's bandwidth (3 Hz): not an estimate.
+Two rules, either of which trips the guard:
+
+* **swing** — the rms change of the bias per sample, ``s`` (a share of its bound, averaged
+  over ``GUARD_MEMORY`` = 0.25 s), and its accumulated excess over ``GUARD_SWING`` = 30 %:
+  ``S ← max(0, S + s²/GUARD_SWING² − 1)`` per sample (a CUSUM), trips at ``S·T_s`` =
+  ``guard_hold`` (0.75 s by default). A swing of ``√2 · 30 %`` trips it in ``guard_hold``,
+  a swing through the whole bound (``s`` near 1) in a tenth of that, and a swing that stays
+  below 30 % on average — noise — only in a spell that cannot last: ``S`` drifts back to
+  0. A bias that changes by 0.3 b̄ per sample, rms, within ``±b̄`` oscillates at
+  ``≳ 0.3·√2/(2π T_s)`` (7 Hz at 100 Hz), far above the filter's bandwidth (3 Hz).
+* **reversals** — the bias of a joint arrives at ``+u`` (or ``−u``) within ``2/ω_b``
+  (0.1 s) of its arrival at the other end, ``GUARD_REVERSALS`` = 3 times in a row: a
+  full-range oscillation with a half-period under ``2/ω_b``, i.e. above ``π ω_b/2``
+  (5 Hz), which no estimate through the filter makes. ``u_j = min(b̄_j, M_jj·GUARD_ACCEL)``
+  (``guard_unit``) is the bound or the torque that accelerates the joint's own inertia (at
+  home) by ``GUARD_ACCEL`` = 100 rad/s², whichever is smaller: on light arms and wrists
+  the bound (0.25 τ_max) is up to thousands of times that torque (SO-100: 11–4000×, UR3:
+  2–150×, the xArm7's last joint 360×; the paper's arm, UR5 and Panda: 1–5×), and a bias
+  ringing through a tenth of it already loses the arm. The rule catches in about three
+  half-periods what the 0.25-s average of the swing sees too late or not at all: a loop
+  that rings at 5–10 Hz and diverges in a few periods (an elastic joint's free resonance on
+  a light arm, ad hoc: lost 0.3 s after the start with the swing's ``S`` still near 0). A
+  square wave across the range at 2.5 Hz — a disturbance the bias can follow — stays at
+  each end for 0.2 s and is no reversal. Ad hoc on the default campaign (against the swing
+  rule alone): it trips in 1 more of APRMPC's 852 runs without an elastic joint and in 24
+  more of offset-free MPC's, all on the UR10, whose bias-only loop rings on the wrist at
+  ~4 Hz at start-up (±0.2 rad, growing) and used to settle by itself: switching it off
+  gains ≥ 10 % in 11 of them and costs up to 72× in 6 (tails 1.7e-4–3.6e-3 rad). The swing
+  measured in ``u`` instead of ``b̄`` tripped in 13 more of those runs still.
+
+When it trips, the bias of every joint is set to zero and stays off until ``reset()`` (the
+loops are coupled; switching one joint off left the next ringing), and the MPC slows its
+own loop (``MPCSettings.guard_detune``): what rang the bias rings its feedback too.
 
 Measured ad hoc on the default campaign's 1000 APRMPC runs with the guard held off
 (``S`` per step): it reaches 0.75 s in 82 of the 148 elastic runs, and in 5 of the 852
@@ -85,6 +106,12 @@ FLOOR_RATIO = 4.0
 GUARD_SWING = 0.3
 #: and the memory [s] of that rms
 GUARD_MEMORY = 0.25
+#: the reversal rule's unit, per joint: the bias bound or the torque that accelerates the
+#: joint's own inertia ``M_ii`` by this much [rad/s²], whichever is smaller
+GUARD_ACCEL = 100.0
+#: a bias that swings from one end of ``±unit`` to the other this many times in a row,
+#: each within ``2/ω_b`` of the last, rings
+GUARD_REVERSALS = 3
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -309,13 +336,18 @@ class InertialEstimator:
     noise : ndarray, shape (nv,)
         Standard deviation of the regression's residual per joint [N·m] (relative weights
         of the joints; with forgetting, the overall scale only sets the first steps).
+    guard_unit : ndarray, shape (nv,), optional
+        The ends ``±u`` [N·m] between which the guard's reversal rule counts the bias's
+        swings, capped at ``bias_bound`` (the default); the MPC passes
+        ``M_ii · GUARD_ACCEL`` (module docstring, *the bias guard*).
     """
 
     def __init__(self, model: pin.Model, block: PayloadBlock | BodyBlock | None, Ts: float,
                  *, memory: float = 1.0, change_memory: float | None = None,
                  change_ratio: float = 25.0, change_hold: float = 0.5, bias: bool = True,
                  bias_bandwidth: float = 20.0, bias_order: int = 2, bias_guard: bool = True,
-                 guard_hold: float = 0.75, bias_bound: np.ndarray, noise: np.ndarray) -> None:
+                 guard_hold: float = 0.75, bias_bound: np.ndarray, noise: np.ndarray,
+                 guard_unit: np.ndarray | None = None) -> None:
         self.model, self.data = model, model.createData()
         self.block = block
         n = model.nv
@@ -342,6 +374,11 @@ class InertialEstimator:
         self.guard_hold = float(guard_hold)
         self._guard_steps = max(1, round(guard_hold / Ts))
         self._guard_a = min(1.0, Ts / GUARD_MEMORY)
+        unit = self.bias_bound if guard_unit is None else np.asarray(guard_unit, dtype=float)
+        if unit.shape != (n,) or not np.all(unit >= 0):
+            raise ValueError(f"guard_unit must be {n} values >= 0, got {guard_unit!r}")
+        self.guard_unit = np.minimum(unit, self.bias_bound)
+        self._guard_gap = max(1, round(2.0 / (self.bias_bandwidth * Ts)))
         self._forget_slow = 1.0 / (1.0 - Ts / memory)
         cm = min(memory, 0.2) if change_memory is None else float(change_memory)
         if not (np.isfinite(cm) and Ts <= cm <= memory):
@@ -360,9 +397,10 @@ class InertialEstimator:
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
         self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
         self._bias = self._bstate[0]
-        # the guard: mean squared change per sample / b̄², its accumulated excess over
-        # GUARD_SWING², the last bias (rows)
-        self._guard = np.zeros((3, self.n))
+        # the guard (rows): mean squared change per sample / b̄², its accumulated excess
+        # over GUARD_SWING², the last bias; the last end of ±unit the bias arrived at (±1,
+        # 0: none yet), the samples since it arrived there, the reversals in a row
+        self._guard = np.zeros((6, self.n))
         self.guard_tripped_at = -1  # the update that switched the bias off; -1: on
         self.P = self.P0.copy()
         self.updates = 0
@@ -453,12 +491,22 @@ class InertialEstimator:
         """The bias guard's step with this update's bias (its change since the last update,
         hand-over included; both within ``±b̄``, so one sample moves the average by at most
         ``4 T_s/GUARD_MEMORY``)."""
-        g, b = self._guard, self._bstate[0]
+        g, b, unit = self._guard, self._bstate[0], self.guard_unit
         x = (b - g[2]) / np.maximum(self.bias_bound, 1e-300)  # a zero bound: a bias that is 0
         g[2] = b
         g[0] += self._guard_a * (x * x - g[0])
         g[1] = np.maximum(g[1] + g[0] / GUARD_SWING**2 - 1.0, 0.0)
-        if np.any(g[1] >= self._guard_steps):
+        # the reversals: the bias arrives at +unit (or −unit) within _guard_gap samples of
+        # its arrival at the other end (a half-period of at most 2/ω_b)
+        end = np.where(b >= unit, 1.0, 0.0) - np.where(b <= -unit, 1.0, 0.0)
+        g[4] += 1.0
+        flip = (end != 0.0) & (end != g[3])
+        if flip.any():
+            g[5] = np.where(flip, np.where((g[3] != 0.0) & (g[4] <= self._guard_gap),
+                                           g[5] + 1.0, 0.0), g[5])
+            g[3] = np.where(flip, end, g[3])
+            g[4] = np.where(flip, 0.0, g[4])
+        if np.any(g[1] >= self._guard_steps) or np.any(g[5] >= GUARD_REVERSALS):
             self.guard_tripped_at = self.updates
             self._bstate[:] = 0.0
 

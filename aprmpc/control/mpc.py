@@ -53,7 +53,7 @@ from .controller import Controller
 from .estimator import GradientEstimator
 from .hotpath import BACKENDS
 from .hotpath import attach as attach_backend
-from .inertial_estimator import BodyBlock, InertialEstimator, PayloadBlock
+from .inertial_estimator import GUARD_ACCEL, BodyBlock, InertialEstimator, PayloadBlock
 from .model_table import ModelTable
 from .terminal import ancillary_terminal_weight, lqr, terminal_set
 from .tube import TubeTerms, default_w_bound, ltv_inflation, torque_to_acceleration_bound
@@ -817,7 +817,7 @@ class RobustAdaptiveMPC(Controller):
                 bias=s.estimates_bias, bias_bandwidth=s.bias_bandwidth,
                 bias_order=s.bias_order, bias_guard=s.bias_guard,
                 guard_hold=max(s.bias_guard_hold, self.Ts),
-                bias_bound=self.bias_max, noise=Mii)
+                bias_bound=self.bias_max, noise=Mii, guard_unit=Mii * GUARD_ACCEL)
 
     def _body_length(self, j: int) -> float:
         """Length scale [m] of body ``j``: the farthest of its centre of mass (×2), the
