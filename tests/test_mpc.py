@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 import pytest
-from _factories import TS, closed_loop, run_plant, tail
+from _factories import TS, closed_loop, elastic_tail_rmse, run_plant, tail
 
 import aprmpc
 from aprmpc import APRMPC, LinearMPC, MPCSettings, OffsetFreeMPC, RobustAdaptiveMPC
@@ -345,7 +345,7 @@ def test_the_iteration_limit_drops_after_a_failed_qp_for_failure_memory_steps(
         step(k, state)
         if backend == "python" and k == 2:  # the hard QPs' limit drops, the soft QP's stays
             assert ctrl.qp._max_iter_now == 15
-            assert ctrl.qp._soft.settings.max_iter == 50
+            assert ctrl.qp._soft.settings.max_iter == QPSettings().max_iter_soft
     first = iters[1]
     assert first > 1000, iters
     assert iters[2] < first / 5 and iters[5] < first / 5, iters  # within the memory
@@ -371,6 +371,22 @@ def test_slow_start_up_solves_keep_the_full_iteration_limit():
     assert int(rec.fallback.sum()) == 0 and rec.qp_iter.max() > 50
     assert int(run(unconstrained_first=False, max_iter=50).fallback.sum()) > 0
     assert int(run().fallback.sum()) == 0
+
+
+@pytest.mark.slow
+def test_the_soft_qp_gets_the_iterations_a_badly_scaled_arm_needs():
+    """An elastic SO-100 (its QPs badly scaled: inertias of 1e-5–1e-2 kg·m² against torque
+    limits of 35 N·m): once the bias guard has tripped, the hard QPs fail and the soft QPs
+    need up to ~500 ProxQP iterations. With the default ``max_iter_soft`` (500) APRMPC
+    tracks within 2× of MPC without a bias; at 50 the soft solves fail, the candidate
+    fallback rings and the arm is lost."""
+    robot = aprmpc.load_robot("so100")
+    plain, _ = elastic_tail_rmse(robot, "mpc")
+    solved, ctrl = elastic_tail_rmse(robot, "aprmpc")
+    assert ctrl.soft_solves > 50
+    assert solved <= 2.0 * plain
+    capped, _ = elastic_tail_rmse(robot, "aprmpc", qp=QPSettings(max_iter_soft=50))
+    assert not capped <= 0.1  # (NaN: lost too)
 
 
 @pytest.mark.parametrize("field, value", [("max_iter", 0), ("max_iter_after_failure", -1),

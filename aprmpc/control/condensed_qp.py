@@ -63,8 +63,12 @@ class QPSettings:
         limit with a failing one at 500 (135 ms on UR5): such a run took 27 s, 7.8 s with 100.
     max_iter_soft : int
         The soft QP's limit (if lower than ``max_iter``). It runs only after the hard QP
-        failed, is always feasible and solved in 9–12 outer iterations on the campaign's
-        slowest runs (at most 50 seen).
+        failed and is always feasible: on the campaign's slowest runs it was solved in 9–12
+        outer iterations (at most 50 seen), but on an elastic SO-100 (ad hoc:
+        ``tests/_factories.elastic_config(robot, 30.5, 0.4, 0.72)``), whose QPs are badly
+        scaled, 90 % of its solves needed up to 310 and the rest more; at a limit of 50
+        they all failed, the candidate fallback rang at the resonance and APRMPC lost the
+        arm (15 rad), at 500 it tracks to 9.1e-4 rad (MPC without a bias: 6.8e-4).
     max_iter_in : int
         Inner iterations per outer one (ProxQP's default, 1500, let one infeasible step
         run for minutes).
@@ -97,7 +101,7 @@ class QPSettings:
     max_iter: int = 500
     max_iter_after_failure: int = 15
     failure_memory: int = 100
-    max_iter_soft: int = 50
+    max_iter_soft: int = 500
     max_iter_in: int = 20
     verbose: bool = False
     unconstrained_first: bool = True
