@@ -224,11 +224,11 @@ void Estimator::watch() {  // InertialEstimator._watch
     guard(0, i) += s.guard_a * (x * x - guard(0, i));
     guard(1, i) = std::max(0.0, guard(1, i) + guard(0, i) / s.guard_swing2 - 1.0);
     const double end = (b >= unit ? 1.0 : 0.0) - (b <= -unit ? 1.0 : 0.0);
-    guard(4, i) += 1.0;
-    if (end != 0.0 && end != guard(3, i)) {
-      guard(5, i) = (guard(3, i) != 0.0 && guard(4, i) <= s.guard_gap) ? guard(5, i) + 1.0 : 0.0;
+    if (end != 0.0 && end != guard(3, i)) {  // arrived at the other end
+      const bool fast = guard(3, i) != 0.0 && updates - guard(4, i) <= s.guard_gap;
+      guard(5, i) = fast ? guard(5, i) + 1.0 : 0.0;
       guard(3, i) = end;
-      guard(4, i) = 0.0;
+      guard(4, i) = static_cast<double>(updates);
     }
     if (guard(1, i) >= s.guard_steps || guard(5, i) >= s.guard_reversals) trip = true;
   }

@@ -399,7 +399,7 @@ class InertialEstimator:
         self._bias = self._bstate[0]
         # the guard (rows): mean squared change per sample / b̄², its accumulated excess
         # over GUARD_SWING², the last bias; the last end of ±unit the bias arrived at (±1,
-        # 0: none yet), the samples since it arrived there, the reversals in a row
+        # 0: none yet), the update of that arrival, the reversals in a row
         self._guard = np.zeros((6, self.n))
         self.guard_tripped_at = -1  # the update that switched the bias off; -1: on
         self.P = self.P0.copy()
@@ -498,14 +498,13 @@ class InertialEstimator:
         g[1] = np.maximum(g[1] + g[0] / GUARD_SWING**2 - 1.0, 0.0)
         # the reversals: the bias arrives at +unit (or −unit) within _guard_gap samples of
         # its arrival at the other end (a half-period of at most 2/ω_b)
-        end = np.where(b >= unit, 1.0, 0.0) - np.where(b <= -unit, 1.0, 0.0)
-        g[4] += 1.0
+        end = np.sign(b) * (np.abs(b) >= unit)
         flip = (end != 0.0) & (end != g[3])
         if flip.any():
-            g[5] = np.where(flip, np.where((g[3] != 0.0) & (g[4] <= self._guard_gap),
-                                           g[5] + 1.0, 0.0), g[5])
-            g[3] = np.where(flip, end, g[3])
-            g[4] = np.where(flip, 0.0, g[4])
+            fast = (g[3][flip] != 0.0) & (self.updates - g[4][flip] <= self._guard_gap)
+            g[5][flip] = np.where(fast, g[5][flip] + 1.0, 0.0)
+            g[3][flip] = end[flip]
+            g[4][flip] = self.updates
         if np.any(g[1] >= self._guard_steps) or np.any(g[5] >= GUARD_REVERSALS):
             self.guard_tripped_at = self.updates
             self._bstate[:] = 0.0
