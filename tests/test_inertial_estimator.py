@@ -360,7 +360,8 @@ def test_the_guard_stops_the_bias_ringing_with_an_elastic_joint(robots, arm, ela
 def test_a_tripped_guard_slows_the_mpc_down(robots, arm, elastic, backend):
     """Elastic joints whose resonance the MPC's own loop rings at (the campaign's UR5 22
     and 72, three-link 10): once the guard trips, the MPC runs with ``guard_detune`` × R
-    (its bandwidth ~0.56×) and the terminal weight for it. Its tail error is then a third
+    and the terminal weight for it (its position bandwidth ~0.7–0.8×: test_terminal.py).
+    Its tail error is then a third
     or less of the same controller's with the bias off alone (``guard_detune=1``), which is
     about MPC's. UR5: 1.0e-3 and 1.4e-3 against 2.6e-2 and 1.4e-2 (measured); the
     paper's arm: 4.3e-2 against 7.0e-2, so its bound is 0.7×."""

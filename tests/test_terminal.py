@@ -123,6 +123,40 @@ def test_the_detuned_terminal_weight_satisfies_a2_with_its_input_weight(controll
     assert worst_nominal > 0
 
 
+def _position_bandwidth(A, B, Q, R, H, Np, n):
+    """Median ``√λ(M⁻¹ K_q)`` [rad/s] of the first move ``u = K x`` of the unconstrained
+    LQ-MPC with these weights on the model ``(A, B)`` (a Riccati recursion over ``Np``
+    stages from ``H``; ``M⁻¹ ≈ B_v/T_s``): the loop's position bandwidth."""
+    P = H
+    for _ in range(Np):
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A + B @ K)
+        P = 0.5 * (P + P.T)
+    kq = -(B[n:] / TS) @ K[:, :n]
+    return float(np.median(np.sqrt(np.abs(np.linalg.eigvals(kq)))))
+
+
+def test_the_detuned_weights_slow_the_loop_less_than_r_alone_says(controller):
+    """``guard_detune`` (R × 10) slows the MPC's own loop: its position bandwidth at the
+    reference's start falls from 26 to 18 rad/s on the paper's arm and from 28 to 22 on the
+    Panda (measured), by at least 15 %. Less than ``(q/r)^{1/4}`` says (× 0.56): the
+    terminal weight, the ancillary law's cost-to-go with the new R, holds part of the
+    ancillary loop's 20–40 rad/s; the DARE's for the same R slows it more (ARCHITECTURE.md,
+    *the bias guard*: that variant measured worse on the campaign)."""
+    ctrl = controller
+    tab, n = ctrl.table, ctrl.nv
+    tab.ensure(0)
+    r = tab.rows(0, 1).start
+    A, B = tab.A[r], tab.B[r]
+    nominal = _position_bandwidth(A, B, ctrl.Q, ctrl.R, ctrl.H, ctrl.Np, n)
+    R_d, H_d = ctrl.detuned_weights
+    detuned = _position_bandwidth(A, B, ctrl.Q, R_d, H_d, ctrl.Np, n)
+    dare = _position_bandwidth(A, B, ctrl.Q, R_d, lqr(A, B, ctrl.Q, R_d)[0], ctrl.Np, n)
+    assert 20.0 <= nominal <= 35.0
+    assert detuned <= 0.85 * nominal
+    assert dare < detuned
+    assert detuned > ctrl.cfg.guard_detune ** -0.25 * nominal  # R alone would say this
+
 def test_lqr_option_satisfies_the_riccati_equation(robots):
     """terminal_weight='lqr' uses the DARE of the reference's first linearisation, whose
     residual with its own gain is zero."""

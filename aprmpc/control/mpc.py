@@ -112,11 +112,14 @@ class MPCSettings:
         Factor on the input weight ``R`` once the bias guard trips (1: keep it). A bias
         that rings says the arm has dynamics the model lacks near the loop's bandwidth (an
         elastic joint, an unmodelled delay); the MPC's own feedback rings there too. ``R``
-        sets that bandwidth, about ``(q/r)^{1/4}`` for the inertia-scaled weights: 32 rad/s
-        at the defaults, 18 rad/s at ten times ``r``. The terminal weight follows (the
-        ancillary cost-to-go with the new ``R``); the tube, the terminal set and every
-        constraint stay as certified (they depend on the ancillary law, not on ``R``).
-        How the default was chosen: docs/ARCHITECTURE.md, *the bias guard*.
+        sets that bandwidth with the terminal weight, which follows it (the ancillary
+        cost-to-go with the new ``R``): the position loop's median bandwidth at the
+        reference's start is 26–32 rad/s at the defaults and 18–27 rad/s at ten times
+        ``R`` on the campaign's arms (``(q/r)^{1/4}`` alone would say 32 → 18; the terminal
+        weight holds part of the ancillary loop's 20–40 rad/s). The tube, the terminal set
+        and every constraint stay as certified (they depend on the ancillary law, not on
+        ``R``). How the default was chosen, and the variants that measured worse:
+        docs/ARCHITECTURE.md, *the bias guard*.
     bias_bound : float
         Bound of the bias estimate, as a fraction of each torque limit.
     mass_prior : float
