@@ -206,6 +206,39 @@ def test_active_velocity_limit_is_respected(three_link, ref):
     assert np.any(np.abs(ctc.x_true[:, 3:]) > limit + 0.1)
 
 
+def _so100_reference(scale: float, speed: float):
+    from aprmpc.model.reference import default_reference
+
+    so100 = aprmpc.load_robot("so100")
+    ref = default_reference(so100, scale=scale)
+    ref.frequencies = ref.frequencies * speed
+    plant = aprmpc.Plant(so100, aprmpc.make_scenario("nominal", so100, seed=0).config)
+    return so100, ref, plant
+
+
+@pytest.mark.parametrize("backend", ["cpp", "python"])
+def test_a_reference_inside_the_limits_but_not_the_tube_starts_and_is_held_inside_them(
+        backend, caplog):
+    """The SO-100 (velocity limits 1 rad/s) on its default reference at 0.92 of its
+    amplitude and 1.36 × its frequencies (a campaign run): joints 1 and 4 move at 0.945 of
+    their limits, inside them, but not inside the tube's tightened limits. APRMPC used to
+    refuse to start. It starts, says where, and tracks (the terminal set is not enforced
+    at those points). Not covered: where the hard and the soft QP fail there (the soft
+    QPs stop at their 500 iterations), the candidate fallback holds no state row, and
+    the arm reaches 1.06 × its velocity limit for a few samples (ARCHITECTURE.md)."""
+    import logging
+
+    so100, ref, plant = _so100_reference(0.9246, 1.3623)
+    with caplog.at_level(logging.WARNING, logger="aprmpc.control.mpc"):
+        ctrl = APRMPC(so100, ref, TS, backend=backend)
+    assert any("not after the tube's tightening" in r.getMessage() for r in caplog.records)
+    assert ctrl.inadmissible > 0
+    rec = aprmpc.run(ctrl, plant, 3.0)
+    assert rec.meta["status"] == "complete"
+    assert rec.meta["metrics"]["rmse_tail"] < 1e-4
+    assert np.abs(rec.x_true[:, so100.nq:]).max() <= 1.1 * so100.v_max.min()
+
+
 class _JumpingReference(aprmpc.Reference):
     """The paper's reference with joint 2 jumping +5 rad (beyond its ±2 rad limit) at t_jump."""
 

@@ -604,17 +604,21 @@ class RobustAdaptiveMPC(Controller):
             rows.append((smp, raw_u, raw_v, raw_u - ut - bias_t, raw_v - hN[n:], dz))
         raw_u, raw_v, tight_u, tight_v, dz = (np.array([r[i] for r in rows]) for i in range(1, 6))
         for kind, raw, tight in (("torque", raw_u, tight_u), ("velocity", raw_v, tight_v)):
-            # a joint whose reference stays inside the limits must stay inside after the
-            # tightening; one whose reference leaves them is followed where it can be
+            # a joint whose reference stays inside the limits but not inside the tightened
+            # ones is followed where it can be, as one whose reference leaves the limits:
+            # those points are inadmissible below (no terminal set there), and it is said
             keeps = np.all(raw > 0, axis=0)
             bad = keeps[None, :] & (tight <= 0)
             if bad.any():
-                i, j = np.unravel_index(int(np.argmax(bad)), bad.shape)
-                raise InfeasibleSettings(
-                    f"joint {j + 1}: at t = {rows[i][0]['t']:.3f} s the reference's {kind} is "
-                    f"admissible but not after the tube's tightening at stage {Np} "
-                    f"(margin {tight[i, j]:.3g}); reduce w_bound or bias_bound, or raise "
-                    "kf_bandwidth")
+                i, j = np.unravel_index(int(np.argmin(np.where(bad, tight, np.inf))),
+                                        bad.shape)
+                logger.warning(
+                    "%s: joint %d: the reference's %s is inside the limits but not after the "
+                    "tube's tightening at stage %d at %d of %d checked points (margin %.3g "
+                    "at t = %.3f s); it is followed inside the tightened limits there "
+                    "(reduce w_bound or bias_bound, or raise kf_bandwidth, for the whole "
+                    "reference)", self.name, j + 1, kind, Np, int(bad[:, j].sum()),
+                    len(rows), tight[i, j], rows[i][0]["t"])
         # points where the terminal set can be admissible and invariant: inside the
         # tightened sets with room, and where the reference is smooth (a reference jump
         # makes D' huge for a sample: no set is invariant there)
