@@ -615,9 +615,10 @@ class RobustAdaptiveMPC(Controller):
                 logger.warning(
                     "%s: joint %d: the reference's %s is inside the limits but not after the "
                     "tube's tightening at stage %d at %d of %d checked points (margin %.3g "
-                    "at t = %.3f s); it is followed inside the tightened limits there "
-                    "(reduce w_bound or bias_bound, or raise kf_bandwidth, for the whole "
-                    "reference)", self.name, j + 1, kind, Np, int(bad[:, j].sum()),
+                    "at t = %.3f s); there it runs without the terminal set, as on a "
+                    "reference that leaves the limits (reduce w_bound or bias_bound, or raise "
+                    "kf_bandwidth, to keep it admissible)", self.name, j + 1, kind, Np,
+                    int(bad[:, j].sum()),
                     len(rows), tight[i, j], rows[i][0]["t"])
         # points where the terminal set can be admissible and invariant: inside the
         # tightened sets with room, and where the reference is smooth (a reference jump
