@@ -217,7 +217,7 @@ def _so100_reference(scale: float, speed: float):
 
 
 @pytest.mark.parametrize("backend", ["cpp", "python"])
-def test_a_reference_inside_the_limits_but_not_the_tube_starts_and_is_held_inside_them(
+def test_a_reference_inside_the_limits_but_not_the_tube_starts_and_tracks(
         backend, caplog):
     """The SO-100 (velocity limits 1 rad/s) on its default reference at 0.92 of its
     amplitude and 1.36 × its frequencies (a campaign run): joints 1 and 4 move at 0.945 of
