@@ -6,6 +6,7 @@ horizons."""
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -206,16 +207,6 @@ def test_active_velocity_limit_is_respected(three_link, ref):
     assert np.any(np.abs(ctc.x_true[:, 3:]) > limit + 0.1)
 
 
-def _so100_reference(scale: float, speed: float):
-    from aprmpc.model.reference import default_reference
-
-    so100 = aprmpc.load_robot("so100")
-    ref = default_reference(so100, scale=scale)
-    ref.frequencies = ref.frequencies * speed
-    plant = aprmpc.Plant(so100, aprmpc.make_scenario("nominal", so100, seed=0).config)
-    return so100, ref, plant
-
-
 @pytest.mark.parametrize("backend", ["cpp", "python"])
 def test_a_reference_inside_the_limits_but_not_the_tube_starts_and_tracks(
         backend, caplog):
@@ -226,9 +217,10 @@ def test_a_reference_inside_the_limits_but_not_the_tube_starts_and_tracks(
     at those points). Not covered: where the hard and the soft QP fail there (the soft
     QPs stop at their 500 iterations), the candidate fallback holds no state row, and
     the arm reaches 1.06 × its velocity limit for a few samples (ARCHITECTURE.md)."""
-    import logging
-
-    so100, ref, plant = _so100_reference(0.9246, 1.3623)
+    so100 = aprmpc.load_robot("so100")
+    ref = aprmpc.default_reference(so100, scale=0.9246)
+    ref.frequencies = ref.frequencies * 1.3623
+    plant = aprmpc.Plant(so100, aprmpc.make_scenario("nominal", so100, seed=0).config)
     with caplog.at_level(logging.WARNING, logger="aprmpc.control.mpc"):
         ctrl = APRMPC(so100, ref, TS, backend=backend)
     assert any("not after the tube's tightening" in r.getMessage() for r in caplog.records)

@@ -618,8 +618,7 @@ class RobustAdaptiveMPC(Controller):
                     "at t = %.3f s); there it runs without the terminal set, as on a "
                     "reference that leaves the limits (reduce w_bound or bias_bound, or raise "
                     "kf_bandwidth, to keep it admissible)", self.name, j + 1, kind, Np,
-                    int(bad[:, j].sum()),
-                    len(rows), tight[i, j], rows[i][0]["t"])
+                    int(bad[:, j].sum()), len(rows), tight[i, j], rows[i][0]["t"])
         # points where the terminal set can be admissible and invariant: inside the
         # tightened sets with room, and where the reference is smooth (a reference jump
         # makes D' huge for a sample: no set is invariant there)
