@@ -31,7 +31,8 @@ class ComputedTorque(Controller):
 
     def __init__(self, robot, reference, Ts=0.01, *, kp=400.0, kd=40.0,
                  measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0,
-                 sensor_noise_q=0.0, sensor_noise_v=0.0):
+                 sensor_noise_q: float | np.ndarray | str = 0.0,
+                 sensor_noise_v: float | np.ndarray | str = 0.0):
         super().__init__(robot, reference, Ts, measurement_delay=measurement_delay,
                          actuator_lag=actuator_lag, sensor_noise_q=sensor_noise_q,
                          sensor_noise_v=sensor_noise_v)

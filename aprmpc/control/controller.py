@@ -47,6 +47,7 @@ import numpy as np
 from ..exceptions import DimensionError, NonFiniteError, TimeOrderError
 from ..model.reference import Reference, ReferenceFn, as_reference
 from ..model.robot import RobotModel
+from .noise_estimator import SensorNoiseEstimator
 from .observer import StateObserver, check_sensor_noise
 from .timing import TimingCompensator
 
@@ -144,10 +145,12 @@ class Controller(ABC):
     actuator_lag : float or array_like, shape (nv,)
         Known first-order actuator time constant per joint [s]; compensated by inverting
         it (:mod:`~aprmpc.control.timing`). 0: none.
-    sensor_noise_q, sensor_noise_v : float or array_like, shape (nv,)
+    sensor_noise_q, sensor_noise_v : float or array_like, shape (nv,), or "auto"
         Std of the position [rad] and velocity [rad/s] measurement noise; when not zero the
         control law gets the state of an observer on the controller's model instead of the
-        measurement (:mod:`~aprmpc.control.observer`). 0: none.
+        measurement (:mod:`~aprmpc.control.observer`). 0: none. ``"auto"`` (both): the
+        controller estimates the noise from its measurements and runs the observer with
+        the estimate (:mod:`~aprmpc.control.noise_estimator`).
 
     Notes
     -----
@@ -161,8 +164,8 @@ class Controller(ABC):
 
     def __init__(self, robot: RobotModel, reference: Reference | ReferenceFn, Ts: float = 0.01,
                  *, measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0,
-                 sensor_noise_q: float | np.ndarray = 0.0,
-                 sensor_noise_v: float | np.ndarray = 0.0):
+                 sensor_noise_q: float | np.ndarray | str = 0.0,
+                 sensor_noise_v: float | np.ndarray | str = 0.0):
         if not (isinstance(Ts, (int, float)) and np.isfinite(Ts) and Ts > 0):
             raise ValueError(f"Ts must be a positive number of seconds, got {Ts!r}")
         self.robot = robot
@@ -179,6 +182,7 @@ class Controller(ABC):
         self._forget_steps()
         self.timing: TimingCompensator | None = None
         self.observer: StateObserver | None = None
+        self.noise_estimator: SensorNoiseEstimator | None = None
         self.set_timing(measurement_delay, actuator_lag)
         self.set_observer(sensor_noise_q, sensor_noise_v)
 
@@ -191,20 +195,56 @@ class Controller(ABC):
         comp = TimingCompensator(self.robot, self.Ts, measurement_delay, actuator_lag,
                                  self.tau_max, getattr(self, "model", None))
         self.timing = comp if comp.active else None
-        if self.observer is not None:  # the observer's torque history follows the delay
+        if self.noise_estimator is not None:  # its torque history follows the delay
+            self.set_observer("auto", "auto")
+        elif self.observer is not None:  # the observer's torque history follows the delay
             self.set_observer(self.observer.noise_q, self.observer.noise_v)
 
-    def set_observer(self, sensor_noise_q: float | np.ndarray = 0.0,
-                     sensor_noise_v: float | np.ndarray = 0.0) -> None:
+    def set_observer(self, sensor_noise_q: float | np.ndarray | str = 0.0,
+                     sensor_noise_v: float | np.ndarray | str = 0.0) -> None:
         """Filter the measurement by a state observer on the controller's model from now on
         (:mod:`~aprmpc.control.observer`), for sensors with noise std ``sensor_noise_q``
-        [rad], ``sensor_noise_v`` [rad/s] (both 0: none, the law gets the measurement).
-        Raises ``ValueError`` naming the argument."""
-        nq, nv = check_sensor_noise(sensor_noise_q, sensor_noise_v, self.nv)
+        [rad], ``sensor_noise_v`` [rad/s] (both 0: none, the law gets the measurement);
+        both ``"auto"``: estimate the noise from the measurements from now on
+        (:mod:`~aprmpc.control.noise_estimator`) and filter with the estimate. Raises
+        ``ValueError`` naming the argument."""
         delay = self.timing.delay if self.timing is not None else 0
+        auto = [isinstance(a, str) for a in (sensor_noise_q, sensor_noise_v)]
+        if any(auto):
+            for name, val in (("sensor_noise_q", sensor_noise_q),
+                              ("sensor_noise_v", sensor_noise_v)):
+                if not (isinstance(val, str) and val == "auto"):
+                    raise ValueError(f"{name} must be a noise std >= 0 or, with the other "
+                                     f"also 'auto', 'auto'; got {val!r}")
+            self.observer = None
+            self.noise_estimator = None
+            if self.nq == self.nv:  # the residuals difference positions
+                self.noise_estimator = SensorNoiseEstimator(self._observer_model(), self.Ts,
+                                                            delay)
+            return
+        nq, nv = check_sensor_noise(sensor_noise_q, sensor_noise_v, self.nv)
+        self.noise_estimator = None
         obs = StateObserver(self._observer_model(), self.Ts, nq, nv, delay) \
             if (nq.any() or nv.any()) else None
         self.observer = obs
+
+    def _noise_estimated(self) -> None:
+        """The noise estimator made a new estimate: run the observer with it (keeping its
+        state), or none where no joint has noise."""
+        est = self.noise_estimator
+        nq, nv = est.noise_q, est.noise_v
+        old = self.observer
+        if not (nq.any() or nv.any()):
+            self.observer = None
+        else:
+            delay = self.timing.delay if self.timing is not None else 0
+            self.observer = StateObserver(self._observer_model(), self.Ts, nq, nv, delay)
+            if old is not None:
+                self.observer.take_state(old)
+        self._bind_step()
+
+    def _bind_step(self) -> None:  # noqa: B027 (optional hook)
+        """Hook: the filtering of the measurement changed (a compiled step rebinds)."""
 
     def _forget_steps(self) -> None:
         self._step_last_t: float | None = None
@@ -219,6 +259,10 @@ class Controller(ABC):
         self._forget_steps()
         if self.timing is not None:
             self.timing.reset()
+        if self.noise_estimator is not None:  # a new run: estimate afresh, no filter yet
+            self.noise_estimator.reset()
+            self.observer = None
+            self._bind_step()
         if self.observer is not None:
             self.observer.reset()
 
@@ -267,6 +311,14 @@ class Controller(ABC):
             stale = self._stale = self._stale_joints(x)
             info.measurement_stale = stale is not None
             self._step_last_x = x.copy()
+            est = self.noise_estimator
+            if est is not None and est.active:
+                if stale is not None:
+                    est.interrupt()
+                else:
+                    self._model_torque_offset()  # writes the inertial estimate into the model
+                    if est.add(x):
+                        self._noise_estimated()
             obs = self.observer
             if obs is not None:
                 x = obs.update(x, self._model_torque_offset(), stale)
@@ -280,6 +332,8 @@ class Controller(ABC):
         else:
             if self.observer is not None:
                 self.observer.forget()
+            if self.noise_estimator is not None:
+                self.noise_estimator.interrupt()
             self._on_rejected_measurement(t)
             info.measurement_rejected, info.output_rejected = True, False
             tau = self._safe_torque(t)
@@ -287,8 +341,12 @@ class Controller(ABC):
             tau, demand = self.timing.command(tau)
             if demand is not None:
                 info.demand = demand
-        if self.observer is not None:
-            self.observer.delivered(self.timing.delivered if self.timing is not None else tau)
+        if self.observer is not None or self.noise_estimator is not None:
+            delivered = self.timing.delivered if self.timing is not None else tau
+            if self.observer is not None:
+                self.observer.delivered(delivered)
+            if self.noise_estimator is not None:
+                self.noise_estimator.delivered(delivered)
         self._step_last_t = t
         self._step_last_tau = tau.copy()
         info.compute_time = time.perf_counter() - start
@@ -360,6 +418,8 @@ class Controller(ABC):
             out["timing"] = self.timing.settings()
         if self.observer is not None:
             out["observer"] = self.observer.settings()
+        if self.noise_estimator is not None:
+            out["noise_estimate"] = self.noise_estimator.settings()
         return out
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:

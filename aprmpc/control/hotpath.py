@@ -196,12 +196,14 @@ def attach(ctrl) -> None:
 def bind_step(ctrl) -> None:
     """Instance attributes shadow the methods: one C++ call per step, no Python frame —
     unless the controller compensates timing, whose predictor and lag inverse are outside
-    the compiled step, or an observer filters the measurement: then ``Controller.step``
-    wraps the C++ core. No-op without a hot path."""
+    the compiled step, or an observer filters the measurement, or the sensors' noise is
+    being estimated: then ``Controller.step`` wraps the C++ core. No-op without a hot path."""
     hp = getattr(ctrl, "_hotpath", None)
     if hp is None:
         return
-    if ctrl.timing is None and getattr(ctrl, "observer", None) is None:
+    est = getattr(ctrl, "noise_estimator", None)
+    if (ctrl.timing is None and getattr(ctrl, "observer", None) is None
+            and (est is None or not est.active)):
         ctrl.step = hp.step
     else:
         ctrl.__dict__.pop("step", None)

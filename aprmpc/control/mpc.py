@@ -185,10 +185,11 @@ class MPCSettings:
     actuator_lag : float or array_like, shape (nv,)
         Known first-order actuator time constant per joint [s], compensated by inverting
         it (:mod:`~aprmpc.control.timing`).
-    sensor_noise_q, sensor_noise_v : float or array_like, shape (nv,)
+    sensor_noise_q, sensor_noise_v : float or array_like, shape (nv,), or "auto"
         Known std of the measurement noise in position [rad] and velocity [rad/s]: the QP
         and the estimator get the state of an observer on the controller's (adapted) model
-        instead of the measurement (:mod:`~aprmpc.control.observer`). 0: none.
+        instead of the measurement (:mod:`~aprmpc.control.observer`). 0: none. ``"auto"``
+        (both): estimated from the measurements (:mod:`~aprmpc.control.noise_estimator`).
     backend : {"auto", "cpp", "python"}
         Where the control step runs: the compiled hot path (:mod:`~aprmpc.control.hotpath`,
         the same computation in one C++ call) or this module's Python step (the reference);
@@ -239,8 +240,8 @@ class MPCSettings:
     refresh_tol: float = 0.02
     measurement_delay: int = 0
     actuator_lag: float | np.ndarray = 0.0
-    sensor_noise_q: float | np.ndarray = 0.0
-    sensor_noise_v: float | np.ndarray = 0.0
+    sensor_noise_q: float | np.ndarray | str = 0.0
+    sensor_noise_v: float | np.ndarray | str = 0.0
     backend: str = "auto"
     qp: QPSettings | None = None
 
@@ -449,9 +450,12 @@ class RobustAdaptiveMPC(Controller):
         super().set_timing(measurement_delay, actuator_lag)
         hotpath.bind_step(self)
 
-    def set_observer(self, sensor_noise_q: float | np.ndarray = 0.0,
-                     sensor_noise_v: float | np.ndarray = 0.0) -> None:
+    def set_observer(self, sensor_noise_q: float | np.ndarray | str = 0.0,
+                     sensor_noise_v: float | np.ndarray | str = 0.0) -> None:
         super().set_observer(sensor_noise_q, sensor_noise_v)
+        hotpath.bind_step(self)
+
+    def _bind_step(self) -> None:
         hotpath.bind_step(self)
 
     @property
@@ -1043,8 +1047,11 @@ class RobustAdaptiveMPC(Controller):
 
     def _observer_model(self):
         """A copy of the controller's model that holds the current inertial estimate (the
-        controller's own is refreshed only past ``refresh_tol``)."""
-        self._obs_model = self.model.copy()
+        controller's own is refreshed only past ``refresh_tol``); one copy, shared by the
+        observer and the noise estimator, the estimate written in at the next step."""
+        if getattr(self, "_obs_model", None) is None:
+            self._obs_model = self.model.copy()
+        self._obs_pi = None
         return self._obs_model
 
     def _model_torque_offset(self) -> np.ndarray | None:

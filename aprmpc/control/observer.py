@@ -274,6 +274,12 @@ class StateObserver:
             xp[:] = y
         return xp.copy()  # the caller may keep it; the estimate is updated in place
 
+    def take_state(self, other: StateObserver) -> None:
+        """Continue from another observer's estimate and torque history (the same arm,
+        delay and model; new noise levels), not from the next measurement."""
+        self.estimate = None if other.estimate is None else other.estimate.copy()
+        self._torques = deque(other._torques, maxlen=self.delay + 1)
+
     def delivered(self, tau: np.ndarray) -> None:
         """The torque the actuators deliver over the sample now starting [N·m]."""
         self._torques.append(np.array(tau, dtype=float))

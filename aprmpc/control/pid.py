@@ -38,7 +38,9 @@ class PID(Controller):
 
     def __init__(self, robot, reference, Ts=0.01, *, kp=107.0, ki=50.0, kd=10.0,
                  gravity_compensation=False, measurement_delay: int = 0,
-                 actuator_lag: float | np.ndarray = 0.0, sensor_noise_q=0.0, sensor_noise_v=0.0):
+                 actuator_lag: float | np.ndarray = 0.0,
+                 sensor_noise_q: float | np.ndarray | str = 0.0,
+                 sensor_noise_v: float | np.ndarray | str = 0.0):
         super().__init__(robot, reference, Ts, measurement_delay=measurement_delay,
                          actuator_lag=actuator_lag, sensor_noise_q=sensor_noise_q,
                          sensor_noise_v=sensor_noise_v)
@@ -94,7 +96,8 @@ class FairPID(PID):
 
     def __init__(self, robot, reference, Ts=0.01, *, bandwidth=15.0,
                  measurement_delay: int = 0, actuator_lag: float | np.ndarray = 0.0,
-                 sensor_noise_q=0.0, sensor_noise_v=0.0):
+                 sensor_noise_q: float | np.ndarray | str = 0.0,
+                 sensor_noise_v: float | np.ndarray | str = 0.0):
         ref = reference
         from ..model.reference import as_reference
 
