@@ -2,10 +2,13 @@
 peer task, against offset-free MPC, MPC and computed torque.
 
 On the paper's arm, 10 s from rest, seed 0, every controller at its defaults; tail = second
-half. The scenarios with measurement noise (the payload pick-up and release) run a second
-time with every controller told its sensors' noise (``sensor_noise_q``, ``sensor_noise_v``:
-the state observer of :mod:`aprmpc.control.observer`). Prints and writes
-``docs/ADAPTATION.md`` (the table, the targets' verdicts) and
+half. The scenarios with measurement noise (the payload pick-up and release) run twice
+more: with every controller told its sensors' noise (``sensor_noise_q``,
+``sensor_noise_v``: the state observer of :mod:`aprmpc.control.observer`), and with every
+controller estimating it (``"auto"``: :mod:`aprmpc.control.noise_estimator`). The payload
+pick-up's comparison of APRMPC with offset-free MPC is repeated over seeds 0–9 (the
+sensor noise's draws) in the three ways of sensing. Prints and writes
+``docs/ADAPTATION.md`` (the tables, the targets' verdicts) and
 ``docs/figures/payload_estimate.png`` (APRMPC's payload estimate against the truth).
 
     python benchmarks/adaptation.py          # ~2 min on 2 cores
@@ -18,32 +21,46 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("aprmpc", "ofmpc", "mpc", "ctc")
 SCENARIOS = ("payload_pickup", "payload_release", "mass_error", "peer_task", "disturbed")
 NOISY = ("payload_pickup", "payload_release")  # the scenarios with measurement noise
+#: how a controller gets its state: the measurement, the observer told the noise, or the
+#: observer with the noise estimated (the label of its rows)
+SENSING = {"raw": "", "told": " (told noise)", "auto": " (estimated noise)"}
+SEEDS = range(10)
 
 
 def run_one(spec: dict) -> dict:
     """One run (importable for the engine)."""
     import logging
 
-    import numpy as np
-
     import aprmpc
 
     logging.getLogger("aprmpc").setLevel(logging.ERROR)
     robot = aprmpc.load_robot("three_link")
     ref = aprmpc.default_reference(robot)
-    config = aprmpc.make_scenario(spec["scenario"], robot, seed=0).config
-    told = (dict(sensor_noise_q=config.noise_q, sensor_noise_v=config.noise_v)
-            if spec.get("told") else {})
-    ctrl = aprmpc.make_controller(spec["controller"], robot, ref, 0.01, **told)
+    config = aprmpc.make_scenario(spec["scenario"], robot, seed=spec.get("seed", 0)).config
+    sensing = spec.get("sensing", "raw")
+    noise = {"raw": {}, "told": dict(sensor_noise_q=config.noise_q,
+                                     sensor_noise_v=config.noise_v),
+             "auto": dict(sensor_noise_q="auto", sensor_noise_v="auto")}[sensing]
+    ctrl = aprmpc.make_controller(spec["controller"], robot, ref, 0.01, **noise)
     plant = aprmpc.Plant(robot, config)
     rec = aprmpc.run(ctrl, plant, spec["duration"])
     m = rec.meta["metrics"]
     row = dict(spec, status=rec.meta["status"], rmse_tail=m["rmse_tail"], iafv=m["iafv"],
                iafv_tail=m["iafv_tail"])
+    if "terminal" in rec.extras:  # the steps that enforced the terminal set, over the tail
+        row["terminal_tail"] = float(np.mean(rec.extras["terminal"][len(rec.t) // 2:]))
+    if ctrl.noise_estimator is not None and ctrl.noise_estimator.noise_q is not None:
+        est = ctrl.noise_estimator
+        row["noise_ratio"] = [float(np.min(est.noise_q) / config.noise_q),
+                              float(np.max(est.noise_q) / config.noise_q),
+                              float(np.min(est.noise_v) / config.noise_v),
+                              float(np.max(est.noise_v) / config.noise_v)]
     if "mass_estimate" in rec.extras:
         truth = aprmpc.estimate_truth(ctrl, plant, rec.t)
         est = rec.extras["mass_estimate"]
@@ -82,12 +99,17 @@ def main(argv: list[str] | None = None) -> int:
                            "figure": str(fig) if (sc, c) == ("payload_pickup", "aprmpc")
                            else None}
              for sc in SCENARIOS for c in CONTROLLERS}
-    specs.update({f"{sc}-{c}-told": {"scenario": sc, "controller": c, "duration": 10.0,
-                                     "told": True}
-                  for sc in NOISY for c in CONTROLLERS})
-    rows = list(map_runs(run_one, specs, workers=args.workers, schema=None,
-                         desc="adaptation").values())
-    by = {(r["scenario"], r["controller"] + (" (told noise)" if r.get("told") else "")): r
+    specs.update({f"{sc}-{c}-{how}": {"scenario": sc, "controller": c, "duration": 10.0,
+                                      "sensing": how}
+                  for sc in NOISY for c in CONTROLLERS for how in ("told", "auto")})
+    seeded = {f"seed{k}-{c}-{how}": {"scenario": "payload_pickup", "controller": c,
+                                      "duration": 10.0, "sensing": how, "seed": k}
+              for k in SEEDS for c in ("aprmpc", "ofmpc") for how in SENSING}
+    specs.update(seeded)
+    done = map_runs(run_one, specs, workers=args.workers, schema=None, desc="adaptation")
+    rows = [done[k] for k in specs if k not in seeded]
+    seed_rows = [done[k] for k in seeded]
+    by = {(r["scenario"], r["controller"] + SENSING[r.get("sensing", "raw")]): r
           for r in rows}
     info = machine()
     out = [f"# Adaptation with default settings\n\nGenerated by `python benchmarks/"
@@ -95,41 +117,66 @@ def main(argv: list[str] | None = None) -> int:
            "10 s from rest, seed 0, every controller at its defaults; tail = second half; IAFV "
            "= Σ|Δu| of the applied torque [N·m] over the whole run and over the tail. Rows "
            "*(told noise)*: the same controller told its sensors' noise (1e-5 rad, 1e-4 "
-           "rad/s), which its state observer filters (aprmpc/control/observer.py).\n",
-           "| scenario | controller | tail RMSE [rad] | IAFV | tail IAFV | mass estimate / "
-           "truth at the end [kg] |", "|---|---|---|---|---|---|"]
+           "rad/s), which its state observer filters (aprmpc/control/observer.py); rows "
+           "*(estimated noise)*: the controller estimates that noise from its measurements "
+           "(`sensor_noise_q = sensor_noise_v = \"auto\"`, aprmpc/control/noise_estimator.py;"
+           " the estimate over the truth, least and largest joint, in the last column) and "
+           "filters with it.\n",
+           "Column *terminal set*: the share of the tail's steps whose QP enforced the terminal "
+           "set (claims 4 and 5 of docs/ARCHITECTURE.md hold only there).\n",
+           "| scenario | controller | tail RMSE [rad] | IAFV | tail IAFV | terminal set | mass "
+           "estimate / truth at the end [kg] |", "|---|---|---|---|---|---|---|"]
     for sc in SCENARIOS:
-        names = list(CONTROLLERS) + ([f"{c} (told noise)" for c in CONTROLLERS]
-                                     if sc in NOISY else [])
+        names = [c + SENSING[how] for how in (SENSING if sc in NOISY else ("raw",))
+                 for c in CONTROLLERS]
         for c in names:
             r = by[(sc, c)]
             if r["status"] != "complete":
-                out.append(f"| {sc} | {c} | {r['status']} | | | |")
+                out.append(f"| {sc} | {c} | {r['status']} | | | | |")
                 continue
             mass = (f"{r['mass_final']:.3f} / {r['mass_true']:.3f}" if "mass_final" in r
                     else "")
+            if "noise_ratio" in r:
+                a, b, c_, d = r["noise_ratio"]
+                mass += (" · " if mass else "") + (f"noise estimate: q {a:.2f}–{b:.2f}×, "
+                                                   f"v {c_:.2f}–{d:.2f}×")
+            term = f"{100 * r['terminal_tail']:.0f} %" if "terminal_tail" in r else "–"
             out.append(f"| {sc} | {c} | {r['rmse_tail']:.2e} | {r['iafv']:.0f} | "
-                       f"{r['iafv_tail']:.0f} | {mass} |")
-    pa, po = by[("payload_pickup", "aprmpc")], by[("payload_pickup", "ofmpc")]
+                       f"{r['iafv_tail']:.0f} | {term} | {mass} |")
+    ratios = {}  # sensing -> metric -> APRMPC / offset-free MPC per seed
+    for how in SENSING:
+        pairs: dict = {}
+        for r in seed_rows:
+            if r["sensing"] == how:
+                pairs.setdefault(r["seed"], {})[r["controller"]] = r
+        ratios[how] = {key: np.array([p["aprmpc"][key] / p["ofmpc"][key]
+                                      for p in pairs.values()])
+                       for key in ("iafv", "iafv_tail", "rmse_tail")}
+        ratios[how]["worst_rmse"] = max(p["aprmpc"]["rmse_tail"] for p in pairs.values())
+
+    def seeds(how: str, key: str) -> str:
+        r = ratios[how][key]
+        return f"; {int((r <= 1).sum())} of {len(r)} seeds"
+
+    def payload(how: str) -> list[tuple[str, bool, str]]:
+        """The payload pick-up's targets with every controller sensing ``how``."""
+        a = by[("payload_pickup", "aprmpc" + SENSING[how])]
+        o = by[("payload_pickup", "ofmpc" + SENSING[how])]
+        name = "payload pick-up" + {"raw": "", "told": ", every controller told the sensor "
+                                    "noise", "auto": ", every controller estimating the "
+                                    "sensor noise"}[how] + ": APRMPC "
+        return [(name + "tail RMSE ≤ 1e-4 rad", a["rmse_tail"] <= 1e-4, f"{a['rmse_tail']:.2e}"),
+                *[(name + f"IAFV ≤ offset-free MPC's ({part})", a[key] <= o[key],
+                   f"{a[key]:.0f} vs {o[key]:.0f}" + seeds(how, key))
+                  for key, part in (("iafv", "whole run"), ("iafv_tail", "tail"))]]
+
+    pa = by[("payload_pickup", "aprmpc")]
     ta, tm = by[("peer_task", "aprmpc")], by[("peer_task", "mpc")]
-    na, no = by[("payload_pickup", "aprmpc (told noise)")], by[("payload_pickup",
-                                                              "ofmpc (told noise)")]
     checks = [
-        ("payload pick-up: APRMPC tail RMSE ≤ 1e-4 rad", pa["rmse_tail"] <= 1e-4,
-         f"{pa['rmse_tail']:.2e}"),
-        ("payload pick-up: APRMPC IAFV ≤ offset-free MPC's (whole run)",
-         pa["iafv"] <= po["iafv"], f"{pa['iafv']:.0f} vs {po['iafv']:.0f}"),
-        ("payload pick-up: APRMPC IAFV ≤ offset-free MPC's (tail)",
-         pa["iafv_tail"] <= po["iafv_tail"], f"{pa['iafv_tail']:.0f} vs {po['iafv_tail']:.0f}"),
+        *payload("raw"),
         ("payload pick-up: mass within 10 % from 2 s after the pickup",
          pa.get("mass_err_2s", 1.0) <= 0.10, f"worst {100 * pa.get('mass_err_2s', 1.0):.1f} %"),
-        ("payload pick-up, every controller told the sensor noise: APRMPC tail RMSE ≤ 1e-4 "
-         "rad", na["rmse_tail"] <= 1e-4, f"{na['rmse_tail']:.2e}"),
-        ("payload pick-up, every controller told the sensor noise: APRMPC IAFV ≤ offset-free "
-         "MPC's (whole run)", na["iafv"] <= no["iafv"], f"{na['iafv']:.0f} vs {no['iafv']:.0f}"),
-        ("payload pick-up, every controller told the sensor noise: APRMPC IAFV ≤ offset-free "
-         "MPC's (tail)", na["iafv_tail"] <= no["iafv_tail"],
-         f"{na['iafv_tail']:.0f} vs {no['iafv_tail']:.0f}"),
+        *payload("told"), *payload("auto"),
         ("peer_task: APRMPC tail RMSE ≤ 2e-4 rad", ta["rmse_tail"] <= 2e-4,
          f"{ta['rmse_tail']:.2e}"),
         ("peer_task: APRMPC IAFV ≤ 3.8e3 (issue 10's figure for MPC)", ta["iafv"] <= 3.8e3,
@@ -137,6 +184,20 @@ def main(argv: list[str] | None = None) -> int:
     ]
     out += ["\n## Issue 10's targets\n", "| target | verdict | measured |", "|---|---|---|"]
     out += [f"| {name} | {'PASS' if ok else 'MISS'} | {val} |" for name, ok, val in checks]
+    out += ["\n## The payload pick-up over seeds\n",
+            f"The same comparison over seeds {SEEDS.start}–{SEEDS.stop - 1} (the draws of the "
+            "sensor noise): APRMPC's IAFV over offset-free MPC's, the median and range of the "
+            "ratio, and the seeds where APRMPC's is no higher. The verdicts above are seed 0's; "
+            "the seeds say how far each holds.\n",
+            "| sensing | whole run: median ratio (range) | APRMPC ≤ offset-free MPC | tail: "
+            "median ratio (range) | APRMPC ≤ offset-free MPC | APRMPC tail RMSE, worst |",
+            "|---|---|---|---|---|---|"]
+    for how, label in SENSING.items():
+        cols = [f"{np.median(r):.3f} ({r.min():.3f}–{r.max():.3f}) | "
+                f"{int((r <= 1).sum())} of {len(r)}"
+                for r in (ratios[how]["iafv"], ratios[how]["iafv_tail"])]
+        out.append(f"| {label.strip(' ()') or 'measurement'} | {cols[0]} | {cols[1]} | "
+                   f"{ratios[how]['worst_rmse']:.2e} |")
     out.append("\n![payload estimate](figures/payload_estimate.png)\n")
     text = "\n".join(out) + "\n"
     _atomic_text(ROOT / "docs" / "ADAPTATION.md", text)

@@ -135,6 +135,20 @@ def reference_floor(scenario: str, duration: float, Ts: float = 0.01) -> float:
     return float(np.abs(np.diff(tail, axis=0)).sum())
 
 
+def hold_still_error(duration: float, Ts: float = 0.01) -> float:
+    """Tail RMSE [rad] of an arm that does not move: the reference's distance from its
+    start ``q_r(0)`` over the tail (a point worse than this tracks worse than no motion)."""
+    import numpy as np
+
+    import aprmpc
+
+    ref = aprmpc.default_reference(aprmpc.load_robot("three_link"))
+    t = Ts * np.arange(round(duration / Ts))
+    q, _, _ = ref.sample(t)
+    tail = q[len(t) // 2:] - q[0]
+    return float(np.sqrt(np.mean(tail**2)))
+
+
 def _random_torque(scenario: str) -> str:
     """The scenario's per-sample random torque, in words."""
     import numpy as np
@@ -258,11 +272,22 @@ def main(argv: list[str] | None = None) -> int:
                          f"{r['rmse_tail']:.3e} | {r['iafv_tail']:.0f} | {r['iafv']:.0f} | "
                          f"{r.get('terminal', '–')} |")
         if bad:
+            hold = hold_still_error(duration)
             parts.append("\n**Not dominated by APRMPC** (no APRMPC point at most as large in "
-                         "both):\n")
-            parts += [f"- {r['controller']}{' (' + r['path'] + ')' if r['path'] else ''} at "
-                      f"ω = {r['w']:g}: {r['rmse_tail']:.3e} rad, {r['iafv_tail']:.0f} N·m"
-                      for r in bad]
+                         "both); for each, the smoothest APRMPC point at least as accurate, "
+                         f"and whether it tracks worse than an arm that does not move "
+                         f"({hold:.3f} rad over the tail):\n")
+            for r in bad:
+                better = [a["iafv_tail"] for a in sub if a["controller"] == "aprmpc"
+                          and a["status"] == "complete" and a["rmse_tail"] <= r["rmse_tail"]]
+                need = "no APRMPC point is as accurate"
+                if better:
+                    excess = min(better) / r["iafv_tail"] - 1
+                    need = f"APRMPC needs {min(better):.0f} N·m (+{excess:.0%})"
+                still = "; worse than not moving" if r["rmse_tail"] > hold else ""
+                parts.append(f"- {r['controller']}{' (' + r['path'] + ')' if r['path'] else ''}"
+                             f" at ω = {r['w']:g}: {r['rmse_tail']:.3e} rad, "
+                             f"{r['iafv_tail']:.0f} N·m — {need}{still}")
         else:
             parts.append("\nEvery point of every other controller is dominated by an APRMPC "
                          "point (no worse in both).")

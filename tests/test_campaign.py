@@ -79,6 +79,25 @@ def test_default_campaign_file_parses_with_its_arms_and_controllers():
     assert s.duration == 8.0 and s.declare_w is False
 
 
+def test_the_auto_noise_campaign_is_the_default_one_with_the_noise_estimated():
+    """campaigns/auto_noise.toml plans the default campaign's runs (the same parameters for
+    every run id but the options), no controller is told the noise, and every controller
+    built from its options estimates it."""
+    s = C.load_campaign(DEFAULT.with_name("auto_noise.toml"))
+    d = C.load_campaign(DEFAULT)
+    assert s.known_noise is False and d.known_noise is True
+    assert (s.arms, s.controllers, s.seed, s.runs_per_arm) == (d.arms, d.controllers, d.seed,
+                                                               d.runs_per_arm)
+    plan, base = C.plan_runs(s, 2), C.plan_runs(d, 2)
+    assert ([r["params"] for r in plan.values()] == [r["params"] for r in base.values()])
+    robot = worker._robot(s.arms[0])
+    ref = sampler.build_reference(robot, sampler.sample_params(s, s.arms[0], robot, 0))
+    for name in s.controllers:
+        assert s.options[name] == {"sensor_noise_q": "auto", "sensor_noise_v": "auto"}
+        ctrl = aprmpc.make_controller(name, robot, ref, s.Ts, **s.options[name])
+        assert ctrl.noise_estimator is not None and ctrl.observer is None
+
+
 def test_aprmpc_starts_on_every_arm_of_the_default_campaign():
     """With the campaign's options, APRMPC's set-up (tube, terminal set) succeeds on every
     arm of campaigns/default.toml for a sampled reference."""

@@ -129,6 +129,19 @@ def test_a_dropout_interrupts_the_residuals_and_the_estimate_is_still_made(ur5):
     assert np.all((v_est >= 0.6e-4) & (v_est <= 1.4e-4)), v_est
 
 
+def test_with_a_known_measurement_delay_the_estimate_holds(ur5):
+    """A one-sample measurement delay, told: the velocity residual takes the torque of the
+    sample that ended at the measurement; the estimate stays within the bounds above."""
+    cfg = dataclasses.replace(aprmpc.make_scenario("payload_pickup", ur5, seed=0).config,
+                              measurement_delay=1)
+    ctrl = aprmpc.make_controller("aprmpc", ur5, aprmpc.default_reference(ur5), TS,
+                                  measurement_delay=1, **AUTO)
+    run_plant(ctrl, cfg, 4.5)
+    q_est, v_est = _estimate(ctrl)
+    assert np.all((q_est >= 0.75 * cfg.noise_q) & (q_est <= 1.25 * cfg.noise_q)), q_est
+    assert np.all((v_est >= 0.6 * cfg.noise_v) & (v_est <= 1.4 * cfg.noise_v)), v_est
+
+
 def test_both_backends_estimate_and_filter_alike(ur5):
     """The estimator runs around either step: the C++ and Python backends give the same
     estimate and torques."""
