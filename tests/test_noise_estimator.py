@@ -11,6 +11,8 @@ import dataclasses
 import numpy as np
 import pytest
 from _factories import TS, run_plant
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import aprmpc
 from aprmpc.control import noise_estimator as ne
@@ -180,3 +182,36 @@ def test_auto_is_for_both_channels_or_neither(three_link, kwargs, words):
         aprmpc.make_controller("pid-fair", three_link, aprmpc.default_reference(three_link),
                                TS, **kwargs)
     assert words in str(info.value)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(scale=st.sampled_from([0.0, 1e-12, 1e-3, 1.0, 1e6, 1e150]),
+       seed=st.integers(0, 2**31 - 1), constant=st.booleans())
+def test_any_finite_residuals_give_a_finite_estimate(scale, seed, constant):
+    """Residuals of any size, white, constant or zero: the estimate is finite and ≥ 0 on
+    every joint."""
+    rng = np.random.default_rng(seed)
+    e = scale * (np.ones((60, 3)) if constant else rng.standard_normal((60, 3)))
+    f = scale * rng.standard_normal((60, 3))
+    q_est, v_est = ne.estimate_noise([e, e[:20]], [f, f[:20]], TS)
+    for est in (q_est, v_est):
+        assert est.shape == (3,) and np.all(np.isfinite(est)) and np.all(est >= 0)
+
+
+def test_wild_measurements_for_the_whole_window_keep_the_torques_admissible(three_link):
+    """A controller estimating its noise fed 9 s of measurements that jump anywhere within
+    the plausible range, with NaN bursts: every torque is finite and within the limits, and
+    the estimate, when made, is finite and ≥ 0."""
+    rng = np.random.default_rng(3)
+    ctrl = aprmpc.make_controller("ofmpc", three_link, aprmpc.default_reference(three_link),
+                                  TS, **AUTO)
+    ctrl.reset()
+    lo = np.concatenate([three_link.q_min, -three_link.v_max])
+    hi = np.concatenate([three_link.q_max, three_link.v_max])
+    for k in range(900):
+        x = rng.uniform(lo, hi) if k % 97 else np.full(6, np.nan)
+        tau = ctrl.step(k * TS, x)
+        assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= ctrl.tau_max)
+    got = ctrl.noise_estimator
+    for est in (got.noise_q, got.noise_v):
+        assert est is None or (np.all(np.isfinite(est)) and np.all(est >= 0))
