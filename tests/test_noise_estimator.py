@@ -102,6 +102,21 @@ def test_without_sensor_noise_there_is_no_estimate_and_the_same_torques(robots, 
     assert np.array_equal(u_auto, u_none)
 
 
+def test_the_one_call_compiled_step_is_back_once_no_noise_is_found(three_link):
+    """While it collects, the estimator needs ``Controller.step`` around the compiled core;
+    after the last estimate (8 s of residuals) without noise the compiled step is bound
+    again, as without the option."""
+    if aprmpc.control.hotpath.extension()[0] is None:
+        pytest.skip("compiled hot path not built")
+    ctrl = aprmpc.make_controller("aprmpc", three_link, aprmpc.default_reference(three_link),
+                                  TS, backend="cpp", **AUTO)
+    run_plant(ctrl, None, 2.0)
+    assert "step" not in vars(ctrl) and ctrl.noise_estimator.active
+    run_plant(ctrl, None, 9.0)
+    assert not ctrl.noise_estimator.active and ctrl.observer is None
+    assert "step" in vars(ctrl)  # the instance attribute: the one C++ call (hotpath.bind_step)
+
+
 def test_the_estimated_noise_is_filtered_like_the_told_one(three_link):
     """On the paper's arm's payload pick-up the estimated noise cuts APRMPC's tail IAFV to
     at most 0.7 × the unfiltered one, within 15 % of what the told noise gives, at a tail

@@ -319,6 +319,8 @@ class Controller(ABC):
                     self._model_torque_offset()  # writes the inertial estimate into the model
                     if est.add(x):
                         self._noise_estimated()
+                    elif not est.active:  # the last milestone, with no block to estimate
+                        self._bind_step()
             obs = self.observer
             if obs is not None:
                 x = obs.update(x, self._model_torque_offset(), stale)
