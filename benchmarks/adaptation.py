@@ -105,10 +105,15 @@ def main(argv: list[str] | None = None) -> int:
     seeded = {f"seed{k}-{c}-{how}": {"scenario": "payload_pickup", "controller": c,
                                       "duration": 10.0, "sensing": how, "seed": k}
               for k in SEEDS for c in ("aprmpc", "ofmpc") for how in SENSING}
+    peer = {f"peer{k}-{c}": {"scenario": "peer_task", "controller": c, "duration": 10.0,
+                             "seed": k}
+            for k in SEEDS for c in ("aprmpc", "ofmpc", "mpc")}
     specs.update(seeded)
+    specs.update(peer)
     done = map_runs(run_one, specs, workers=args.workers, schema=None, desc="adaptation")
-    rows = [done[k] for k in specs if k not in seeded]
+    rows = [done[k] for k in specs if k not in seeded and k not in peer]
     seed_rows = [done[k] for k in seeded]
+    peer_rows = {(r["seed"], r["controller"]): r for r in (done[k] for k in peer)}
     by = {(r["scenario"], r["controller"] + SENSING[r.get("sensing", "raw")]): r
           for r in rows}
     info = machine()
@@ -198,11 +203,39 @@ def main(argv: list[str] | None = None) -> int:
                 for r in (ratios[how]["iafv"], ratios[how]["iafv_tail"])]
         out.append(f"| {label.strip(' ()') or 'measurement'} | {cols[0]} | {cols[1]} | "
                    f"{ratios[how]['worst_rmse']:.2e} |")
+    raw = [r for r in seed_rows if r["sensing"] == "raw" and r["controller"] == "aprmpc"]
+    pa_err = np.array([r.get("mass_err_2s", 1.0) for r in raw])
+    pa_rmse = np.array([r["rmse_tail"] for r in raw])
+    pt = {c: np.array([peer_rows[(k, c)]["rmse_tail"] for k in SEEDS])
+          for c in ("aprmpc", "ofmpc", "mpc")}
+    pt_iafv = np.array([peer_rows[(k, "aprmpc")]["iafv"] / peer_rows[(k, "mpc")]["iafv"]
+                        for k in SEEDS])
+    nseed = len(SEEDS)
+    out += ["\n## The other targets over seeds\n",
+            f"Seeds {SEEDS.start}–{SEEDS.stop - 1}, at the defaults on the raw measurement "
+            "(the payload pick-up: the sensor noise's draws; `peer_task`: the random torque's).\n",
+            "| target | seeds that pass | measured: median (range) |", "|---|---|---|",
+            f"| payload pick-up: APRMPC tail RMSE ≤ 1e-4 rad | {int((pa_rmse <= 1e-4).sum())} of "
+            f"{nseed} | {np.median(pa_rmse):.2e} ({pa_rmse.min():.2e}–{pa_rmse.max():.2e}) |",
+            f"| payload pick-up: mass within 10 % from 2 s after the pickup | "
+            f"{int((pa_err <= 0.10).sum())} of {nseed} | worst error "
+            f"{100 * np.median(pa_err):.2f} % ({100 * pa_err.min():.2f}–"
+            f"{100 * pa_err.max():.2f} %) |",
+            f"| peer_task: APRMPC tail RMSE ≤ 2e-4 rad | {int((pt['aprmpc'] <= 2e-4).sum())} of "
+            f"{nseed} | {np.median(pt['aprmpc']):.2e} ({pt['aprmpc'].min():.2e}–"
+            f"{pt['aprmpc'].max():.2e}) |",
+            f"| peer_task: APRMPC tail RMSE below offset-free MPC's | "
+            f"{int((pt['aprmpc'] < pt['ofmpc']).sum())} of {nseed} | ratio "
+            f"{np.median(pt['aprmpc'] / pt['ofmpc']):.3f} |",
+            f"| peer_task: APRMPC IAFV ≤ MPC's (the intent of the 3.8e3 target) | "
+            f"{int((pt_iafv <= 1).sum())} of {nseed} | ratio {np.median(pt_iafv):.3f} "
+            f"({pt_iafv.min():.3f}–{pt_iafv.max():.3f}) |"]
     out.append("\n![payload estimate](figures/payload_estimate.png)\n")
     text = "\n".join(out) + "\n"
     _atomic_text(ROOT / "docs" / "ADAPTATION.md", text)
     _atomic_text(ROOT / "benchmarks" / "results" / "adaptation.json",
-                 json.dumps({"machine": info, "rows": rows}, indent=1, default=str))
+                 json.dumps({"machine": info, "rows": rows, "seed_rows": seed_rows,
+                             "peer_rows": list(peer_rows.values())}, indent=1, default=str))
     print(text)
     return 0
 
