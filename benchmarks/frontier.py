@@ -15,9 +15,9 @@ pid-fair  ``bandwidth = ω`` (triple pole at −ω)
 
 (the paper's PID has fixed gains and is unstable on this arm). Further paths sweep the same
 ``ω`` with settings held elsewhere, for the controllers that have them: the bias filter at
-its default bandwidth, ``bias_bandwidth = 20`` (APRMPC and offset-free MPC alike: on the
-first path a slow feedback loop also gets a slow bias, which then leaves friction and the
-link's mass error uncorrected); the input weight alone, ``r_weight = q_weight / ω⁴`` with
+its default bandwidth, ``bias_bandwidth = 20``, or at 40 (APRMPC and offset-free MPC alike:
+on the first path a slow feedback loop also gets a slow bias, which then leaves friction and
+the link's mass error uncorrected); the input weight alone, ``r_weight = q_weight / ω⁴`` with
 the ancillary loop (and so the terminal weight and set) at its default, and the bias at 20
 or at 40 rad/s (the MPCs: "R"); computed torque underdamped, ``Kd = 1.4 ω`` (ζ = 0.7).
 A controller's frontier is the lower envelope of its points on all its paths; dominance is
@@ -58,8 +58,9 @@ Q_WEIGHT = 1e4
 #: each controller's knob paths (the first is the docstring's table; the second, where there
 #: is one, keeps another of its settings elsewhere: the bias filter at its default bandwidth,
 #: computed torque underdamped)
-PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40"),
-         "ofmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40"), "mpc": ("", "R"),
+PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40"),
+         "ofmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40"),
+         "mpc": ("", "R"),
          "ctc": ("ζ = 1", "ζ = 0.7"), "pid-fair": ("",)}
 BIAS_DEFAULT = 20.0  # MPCSettings.bias_bandwidth [rad/s]
 
@@ -73,8 +74,8 @@ def knob(controller: str, w: float, path: str | None = None) -> dict:
     i = 0 if path is None else paths.index(path)
     r = {"r_weight": Q_WEIGHT / w**4}
     if controller in ("aprmpc", "ofmpc"):
-        bias = (w, BIAS_DEFAULT, BIAS_DEFAULT, 2 * BIAS_DEFAULT)[i]  # as PATHS names them
-        if i >= 2:  # the input weight alone: the ancillary loop at its default
+        bias = (w, BIAS_DEFAULT, BIAS_DEFAULT, 2 * BIAS_DEFAULT, 2 * BIAS_DEFAULT)[i]  # PATHS
+        if i in (2, 3):  # the input weight alone: the ancillary loop at its default
             return {**r, "bias_bandwidth": bias}
         return {**r, "bias_bandwidth": bias, "kf_bandwidth": w}
     if controller == "mpc":
@@ -191,7 +192,7 @@ def _plot(rows: list[dict], scenario: str, path: Path) -> None:
             if not pts:
                 continue
             _, x, y = zip(*pts, strict=True)
-            ax.plot(x, y, ("o-", "s--", "^:", "v-.")[j], color=f"C{i}", ms=4 if j == 0 else 3,
+            ax.plot(x, y, ("o-", "s--", "^:", "v-.", "D-")[j], color=f"C{i}", ms=4 if j == 0 else 3,
                     label=c + (f" ({kp})" if kp else ""),
                     lw=2.2 if c == "aprmpc" else 1.2)
     ax.set_xscale("log")
