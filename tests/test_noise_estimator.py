@@ -120,7 +120,7 @@ def test_the_one_call_compiled_step_is_back_once_no_noise_is_found(three_link):
 def test_the_estimated_noise_is_filtered_like_the_told_one(three_link):
     """On the paper's arm's payload pick-up the estimated noise cuts APRMPC's tail IAFV to
     at most 0.7 × the unfiltered one, within 15 % of what the told noise gives, at a tail
-    RMSE within 1.5 × (measured 654, 1191 and 607 N·m)."""
+    RMSE within 1.5 × (measured 653, 1191 and 607 N·m)."""
     cfg = aprmpc.make_scenario("payload_pickup", three_link, seed=0).config
     ref = aprmpc.default_reference(three_link)
     out = {}
