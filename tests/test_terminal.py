@@ -157,6 +157,7 @@ def test_the_detuned_weights_slow_the_loop_less_than_r_alone_says(controller):
     assert dare < detuned
     assert detuned > ctrl.cfg.guard_detune ** -0.25 * nominal  # R alone would say this
 
+
 def test_lqr_option_satisfies_the_riccati_equation(robots):
     """terminal_weight='lqr' uses the DARE of the reference's first linearisation, whose
     residual with its own gain is zero."""

@@ -208,9 +208,7 @@ class Controller(ABC):
         both ``"auto"``: estimate the noise from the measurements from now on
         (:mod:`~aprmpc.control.noise_estimator`) and filter with the estimate. Raises
         ``ValueError`` naming the argument."""
-        delay = self.timing.delay if self.timing is not None else 0
-        auto = [isinstance(a, str) for a in (sensor_noise_q, sensor_noise_v)]
-        if any(auto):
+        if any(isinstance(a, str) for a in (sensor_noise_q, sensor_noise_v)):
             for name, val in (("sensor_noise_q", sensor_noise_q),
                               ("sensor_noise_v", sensor_noise_v)):
                 if not (isinstance(val, str) and val == "auto"):
@@ -220,27 +218,31 @@ class Controller(ABC):
             self.noise_estimator = None
             if self.nq == self.nv:  # the residuals difference positions
                 self.noise_estimator = SensorNoiseEstimator(self._observer_model(), self.Ts,
-                                                            delay)
+                                                            self._delay())
             return
         nq, nv = check_sensor_noise(sensor_noise_q, sensor_noise_v, self.nv)
         self.noise_estimator = None
-        obs = StateObserver(self._observer_model(), self.Ts, nq, nv, delay) \
-            if (nq.any() or nv.any()) else None
-        self.observer = obs
+        self.observer = self._make_observer(nq, nv)
+
+    def _delay(self) -> int:
+        """The known measurement delay [samples] (0 without timing compensation)."""
+        return self.timing.delay if self.timing is not None else 0
+
+    def _make_observer(self, nq: np.ndarray, nv: np.ndarray) -> StateObserver | None:
+        """An observer for noise std ``nq`` [rad], ``nv`` [rad/s] (shape (nv,)); None
+        without noise."""
+        if not (nq.any() or nv.any()):
+            return None
+        return StateObserver(self._observer_model(), self.Ts, nq, nv, self._delay())
 
     def _noise_estimated(self) -> None:
         """The noise estimator made a new estimate: run the observer with it (keeping its
         state), or none where no joint has noise."""
-        est = self.noise_estimator
-        nq, nv = est.noise_q, est.noise_v
         old = self.observer
-        if not (nq.any() or nv.any()):
-            self.observer = None
-        else:
-            delay = self.timing.delay if self.timing is not None else 0
-            self.observer = StateObserver(self._observer_model(), self.Ts, nq, nv, delay)
-            if old is not None:
-                self.observer.take_state(old)
+        self.observer = self._make_observer(self.noise_estimator.noise_q,
+                                            self.noise_estimator.noise_v)
+        if self.observer is not None and old is not None:
+            self.observer.take_state(old)
         self._bind_step()
 
     def _bind_step(self) -> None:  # noqa: B027 (optional hook)
@@ -312,18 +314,20 @@ class Controller(ABC):
             info.measurement_stale = stale is not None
             self._step_last_x = x.copy()
             est = self.noise_estimator
-            if est is not None and est.active:
+            collecting = est is not None and est.active
+            offset = None
+            if collecting or self.observer is not None:
+                offset = self._model_torque_offset()  # writes the estimate into the model
+            if collecting:
                 if stale is not None:
                     est.interrupt()
-                else:
-                    self._model_torque_offset()  # writes the inertial estimate into the model
-                    if est.add(x):
-                        self._noise_estimated()
-                    elif not est.active:  # the last milestone, with no block to estimate
-                        self._bind_step()
+                elif est.add(x):
+                    self._noise_estimated()
+                elif not est.active:  # the last milestone, with no block to estimate
+                    self._bind_step()
             obs = self.observer
             if obs is not None:
-                x = obs.update(x, self._model_torque_offset(), stale)
+                x = obs.update(x, offset, stale)
             if self.timing is not None:
                 x = self.timing.current_state(x)
             tau = self._step(t, x)
