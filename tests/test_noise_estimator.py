@@ -65,14 +65,14 @@ def test_synthetic_residuals_give_the_noise_apart_from_slow_error_and_process_no
             assert not v_est.any()
 
 
-@pytest.mark.parametrize("arm", ["three_link", "ur5", "panda"])
+@pytest.mark.parametrize("arm", ["three_link", "ur5", "panda", "xarm7", "so100"])
 @pytest.mark.parametrize("name", ["aprmpc", "ctc"])
 def test_in_closed_loop_the_estimate_is_the_noise_the_plant_adds(robots, arm, name):
     """The payload pick-up's sensors (1e-5 rad, 1e-4 rad/s) under APRMPC (its model holds
     the payload estimate) and computed torque (the nominal model): after 8 s of residuals
     every joint's estimate is within 0.75–1.25 × the position noise and 0.6–1.4 × the
-    velocity noise (measured: 0.84–1.04 and 0.64–1.20), and the observer runs with it."""
-    robot = robots[arm]
+    velocity noise (measured: 0.84–1.05 and 0.64–1.20), and the observer runs with it."""
+    robot = robots[arm] if arm in robots else aprmpc.load_robot(arm)
     cfg = dataclasses.replace(aprmpc.make_scenario("payload_pickup", robot, seed=1).config)
     ctrl = aprmpc.make_controller(name, robot, aprmpc.default_reference(robot), TS, **AUTO)
     run_plant(ctrl, cfg, 8.4)
@@ -115,6 +115,24 @@ def test_the_one_call_compiled_step_is_back_once_no_noise_is_found(three_link):
     run_plant(ctrl, None, 9.0)
     assert not ctrl.noise_estimator.active and ctrl.observer is None
     assert "step" in vars(ctrl)  # the instance attribute: the one C++ call (hotpath.bind_step)
+
+
+def test_noise_seen_where_there_is_none_leaves_the_run_as_it_was():
+    """On the xArm7's ``disturbed`` plant (no sensor noise; a random torque per sample and
+    Coulomb friction on light wrists) the estimator reports noise on some joints (up to
+    ~1.6e-3 rad/s): a false detection. The observer it starts passes the measurements the
+    model cannot predict, so APRMPC's tail error and IAFV stay within 2 % of the raw
+    controller's (measured 0.3 %)."""
+    xarm7 = aprmpc.load_robot("xarm7")
+    cfg = aprmpc.make_scenario("disturbed", xarm7, seed=1).config
+    ref = aprmpc.default_reference(xarm7)
+    m = {}
+    for key, opts in (("raw", {}), ("auto", AUTO)):
+        ctrl = aprmpc.make_controller("aprmpc", xarm7, ref, TS, **opts)
+        m[key] = run_plant(ctrl, cfg, 8.4).meta["metrics"]
+    assert ctrl.observer is not None  # the false detection this test is about
+    for k in ("rmse_tail", "iafv_tail"):
+        assert abs(m["auto"][k] / m["raw"][k] - 1) <= 0.02
 
 
 def test_the_estimated_noise_is_filtered_like_the_told_one(three_link):
