@@ -19,7 +19,10 @@ its default bandwidth, ``bias_bandwidth = 20``, or at 40 (APRMPC and offset-free
 on the first path a slow feedback loop also gets a slow bias, which then leaves friction and
 the link's mass error uncorrected); the input weight alone, ``r_weight = q_weight / ω⁴`` with
 the ancillary loop (and so the terminal weight and set) at its default, and the bias at 20
-or at 40 rad/s (the MPCs: "R"); computed torque underdamped, ``Kd = 1.4 ω`` (ζ = 0.7).
+or at 40 rad/s (the MPCs: "R"); APRMPC with its parameters alone, ``bias = False``, on the
+first path's ancillary loop and input weight ("no bias") or on the input weight alone ("R,
+no bias"; offset-free MPC without its bias is MPC); computed torque underdamped,
+``Kd = 1.4 ω`` (ζ = 0.7).
 A controller's frontier is the lower envelope of its points on all its paths; dominance is
 checked against every APRMPC point. Below
 ``1/((Np − 1) T_s)`` APRMPC's terminal set does not exist for its ``W`` and it runs with the
@@ -58,7 +61,8 @@ Q_WEIGHT = 1e4
 #: each controller's knob paths (the first is the docstring's table; the second, where there
 #: is one, keeps another of its settings elsewhere: the bias filter at its default bandwidth,
 #: computed torque underdamped)
-PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40"),
+PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40",
+                    "no bias", "R, no bias"),
          "ofmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40"),
          "mpc": ("", "R"),
          "ctc": ("ζ = 1", "ζ = 0.7"), "pid-fair": ("",)}
@@ -73,6 +77,8 @@ def knob(controller: str, w: float, path: str | None = None) -> dict:
         raise ValueError(f"{controller}: no knob path {path!r}; paths are {paths}")
     i = 0 if path is None else paths.index(path)
     r = {"r_weight": Q_WEIGHT / w**4}
+    if controller == "aprmpc" and i >= 5:  # the parameters alone, no bias (PATHS)
+        return {**r, "bias": False} if i == 6 else {**r, "bias": False, "kf_bandwidth": w}
     if controller in ("aprmpc", "ofmpc"):
         bias = (w, BIAS_DEFAULT, BIAS_DEFAULT, 2 * BIAS_DEFAULT, 2 * BIAS_DEFAULT)[i]  # PATHS
         if i in (2, 3):  # the input weight alone: the ancillary loop at its default
@@ -192,8 +198,8 @@ def _plot(rows: list[dict], scenario: str, path: Path) -> None:
             if not pts:
                 continue
             _, x, y = zip(*pts, strict=True)
-            ax.plot(x, y, ("o-", "s--", "^:", "v-.", "D-")[j], color=f"C{i}", ms=4 if j == 0 else 3,
-                    label=c + (f" ({kp})" if kp else ""),
+            ax.plot(x, y, ("o-", "s--", "^:", "v-.", "D-", "P--", "X:")[j], color=f"C{i}",
+                    ms=4 if j == 0 else 3, label=c + (f" ({kp})" if kp else ""),
                     lw=2.2 if c == "aprmpc" else 1.2)
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -274,10 +280,12 @@ def main(argv: list[str] | None = None) -> int:
                          f"{r.get('terminal', '–')} |")
         if bad:
             hold = hold_still_error(duration)
-            parts.append("\n**Not dominated by APRMPC** (no APRMPC point at most as large in "
-                         "both); for each, the smoothest APRMPC point at least as accurate, "
-                         f"and whether it tracks worse than an arm that does not move "
-                         f"({hold:.3f} rad over the tail):\n")
+            worse = sum(r["rmse_tail"] > hold for r in bad)
+            parts.append(f"\n**Not dominated by APRMPC: {len(bad)} points**, {worse} of them "
+                         "tracking worse than an arm that does not move (no APRMPC point at "
+                         "most as large in both); for each, the smoothest APRMPC point at "
+                         "least as accurate, and whether it tracks worse than an arm that does "
+                         f"not move ({hold:.3f} rad over the tail):\n")
             for r in bad:
                 better = [a["iafv_tail"] for a in sub if a["controller"] == "aprmpc"
                           and a["status"] == "complete" and a["rmse_tail"] <= r["rmse_tail"]]

@@ -248,6 +248,39 @@ def test_adaptation_beats_the_bias_alone_on_a_payload(three_link):
     assert after[0] <= after[1]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("arm", ["three_link", "ur5", "panda"])
+def test_without_the_bias_a_payload_is_tracked_by_the_parameters_alone(robots, arm):
+    """On the payload pick-up (the payload the arm's only unknown, sensor noise) APRMPC
+    with ``bias=False`` still tracks to 1e-4 rad over the tail, with its whole-run IAFV at
+    least 5 % below the default's (measured: 8-15 %, docs/ADAPTATION.md) and below the
+    offset-free MPC's: the parameters carry the payload over the horizon, and the bias,
+    with nothing left to estimate, only passes the noise of the measured acceleration
+    into the torque."""
+    robot = robots[arm]
+    cfg = aprmpc.make_scenario("payload_pickup", robot).config
+    ref = aprmpc.default_reference(robot)
+    off = run_plant(aprmpc.APRMPC(robot, ref, bias=False), cfg, duration=10.0).meta["metrics"]
+    on = run_plant(aprmpc.APRMPC(robot, ref), cfg, duration=10.0).meta["metrics"]
+    ofm = run_plant(aprmpc.OffsetFreeMPC(robot, ref), cfg, duration=10.0).meta["metrics"]
+    assert off["rmse_tail"] <= 1e-4
+    assert off["iafv"] <= 0.95 * on["iafv"]
+    assert off["iafv"] < ofm["iafv"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["mass_error", "peer_task"])
+def test_the_bias_carries_what_no_parameter_explains(three_link, scenario):
+    """Where the plant differs from the model beyond the payload block (a middle link's mass
+    x1.5; a sinusoidal torque), APRMPC without its bias leaves at least 10 times the tail
+    error of the default (measured: 2600x and 20x): the bias is not decoration."""
+    cfg = aprmpc.make_scenario(scenario, three_link).config
+    ref = aprmpc.default_reference(three_link)
+    off = run_plant(aprmpc.APRMPC(three_link, ref, bias=False), cfg, duration=10.0).meta["metrics"]
+    on = run_plant(aprmpc.APRMPC(three_link, ref), cfg, duration=10.0).meta["metrics"]
+    assert off["rmse_tail"] >= 10 * on["rmse_tail"]
+
+
 # ---------------------------------------------------------------- the bias guard
 def _drive(est, robot, disturbance, duration):
     """Feed the estimator ``duration`` s of a held arm whose torque carries

@@ -47,10 +47,12 @@ def test_unknown_setting_raises_type_error_naming_it(three_link, ref):
         APRMPC(three_link, ref, horizon=5)
 
 
-def test_bad_adapt_names_the_setting(three_link, ref):
-    """adapt outside 'payload', 'payload_com', 'last', 'all' or valid joints names adapt."""
-    with pytest.raises(ValueError, match="adapt"):
-        APRMPC(three_link, ref, adapt=(0, 7))
+@pytest.mark.parametrize("adapt", [(0, 7), "none", "payload ", ("1", "x"), None])
+def test_bad_adapt_names_the_setting(three_link, ref, adapt):
+    """adapt outside 'payload', 'payload_com', 'last', 'all' or valid joints (a word it does
+    not know, too: it once raised int()'s "invalid literal") names adapt."""
+    with pytest.raises(ValueError, match="adapt must be"):
+        APRMPC(three_link, ref, adapt=adapt)
 
 
 def test_weight_of_the_wrong_length_raises_dimension_error(three_link, ref):

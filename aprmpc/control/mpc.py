@@ -377,11 +377,14 @@ class RobustAdaptiveMPC(Controller):
             return (nj - 1,)
         if adapt == "all":
             return tuple(range(1, nj))
-        ids = tuple(int(j) for j in np.atleast_1d(adapt))
+        msg = ("adapt must be 'payload', 'payload_com', 'last', 'all' or joint indices in "
+               f"1..{nj - 1}, got {adapt!r}")
+        try:
+            ids = tuple(int(j) for j in np.atleast_1d(adapt))
+        except (TypeError, ValueError):
+            raise ValueError(msg) from None
         if not ids or any(not 1 <= j < nj for j in ids):
-            raise ValueError("adapt must be 'payload', 'payload_com', 'last', 'all' or joint "
-                             "indices in "
-                             f"1..{nj - 1}, got {adapt!r}")
+            raise ValueError(msg)
         return tuple(sorted(set(ids)))
 
     def _w_bound(self, Minv_samples: np.ndarray) -> np.ndarray:
