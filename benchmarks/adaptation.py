@@ -35,6 +35,11 @@ SENSING = {"raw": "", "told": " (told noise)", "auto": " (estimated noise)"}
 SEEDS = range(10)
 #: APRMPC variants beside its defaults (a setting, not the default; the label of their rows)
 VARIANTS = {"no bias": {"bias": False}}
+#: the MPCs on ``peer_task`` with the input weight in torque units, ``R = r_weight``: the
+#: weighting of the version issue 10 measured (``r_per_inertia`` came in 52630f7; that version
+#: had ``r_weight = 1e-4`` and another ancillary law, so neither setting reproduces its MPC)
+FLAT_R = "r_per_inertia off"
+OPTIONS = {**VARIANTS, FLAT_R: {"r_per_inertia": False}}
 
 
 def _label(r: dict) -> str:
@@ -58,7 +63,7 @@ def run_one(spec: dict) -> dict:
                                      sensor_noise_v=config.noise_v),
              "auto": dict(sensor_noise_q="auto", sensor_noise_v="auto")}[sensing]
     ctrl = aprmpc.make_controller(spec["controller"], robot, ref, 0.01, **noise,
-                                  **VARIANTS.get(spec.get("variant"), {}))
+                                  **OPTIONS.get(spec.get("variant"), {}))
     plant = aprmpc.Plant(robot, config)
     rec = aprmpc.run(ctrl, plant, spec["duration"])
     m = rec.meta["metrics"]
@@ -128,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     specs.update({f"{sc}-aprmpc-{v}": {"scenario": sc, "controller": "aprmpc",
                                        "duration": 10.0, "variant": v}
                   for sc in SCENARIOS for v in VARIANTS})
+    specs.update({f"peer_task-{c}-{FLAT_R}": {"scenario": "peer_task", "controller": c,
+                                             "duration": 10.0, "variant": FLAT_R}
+                  for c in ("aprmpc", "ofmpc", "mpc")})
     seeded = {f"seed{k}-{c}-{how}": {"scenario": "payload_pickup", "controller": c,
                                       "duration": 10.0, "sensing": how, "seed": k}
               for k in SEEDS for c in ("aprmpc", "ofmpc") for how in SENSING}
@@ -158,7 +166,13 @@ def main(argv: list[str] | None = None) -> int:
            "filters with it.\n",
            "Rows *(no bias)*: APRMPC with its parameters alone (`bias=False`, a setting "
            "and not the default): what the bias adds where the parameters explain the arm, "
-           "and what it is needed for where they do not.\n",
+           "and what it is needed for where they do not. Rows *(r_per_inertia off)* "
+           "(`peer_task`): the MPCs with their input weight in torque units, `R = r_weight`, "
+           "the weighting of the version issue 10 measured; the default `R = r_weight / "
+           "M_ii²` came later and makes the paper's heavy shoulder and elbow faster loops. "
+           "The scenario is unchanged since; that version's MPC (3.83e-3 rad at 3779 N·m) "
+           "had `r_weight = 1e-4` and another ancillary law, and neither setting reproduces "
+           "it.\n",
            "Column *terminal set*: the share of the tail's steps whose QP enforced the terminal "
            "set (claims 4 and 5 of docs/ARCHITECTURE.md hold only there).\n",
            "| scenario | controller | tail RMSE [rad] | IAFV | tail IAFV | terminal set | mass "
@@ -167,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         names = [c + SENSING[how] for how in (SENSING if sc in NOISY else ("raw",))
                  for c in CONTROLLERS]
         names[len(CONTROLLERS):len(CONTROLLERS)] = [f"aprmpc ({v})" for v in VARIANTS]
+        if sc == "peer_task":
+            names += [f"{c} ({FLAT_R})" for c in ("aprmpc", "ofmpc", "mpc")]
         for c in names:
             r = by[(sc, c)]
             if r["status"] != "complete":
@@ -213,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
 
     pa = by[("payload_pickup", "aprmpc")]
     ta, tm = by[("peer_task", "aprmpc")], by[("peer_task", "mpc")]
+    fa, fm = by[("peer_task", f"aprmpc ({FLAT_R})")], by[("peer_task", f"mpc ({FLAT_R})")]
     checks = [
         *payload("raw"),
         ("payload pick-up: mass within 10 % from 2 s after the pickup",
@@ -224,6 +241,11 @@ def main(argv: list[str] | None = None) -> int:
          f"{ta['rmse_tail']:.2e}"),
         ("peer_task: APRMPC IAFV ≤ 3.8e3 (issue 10's figure for MPC)", ta["iafv"] <= 3.8e3,
          f"{ta['iafv']:.0f} (MPC at its defaults: {tm['iafv']:.0f})"),
+        ("peer_task, every MPC with `r_per_inertia` off (the weighting issue 10 measured): "
+         "APRMPC tail RMSE ≤ 2e-4 rad", fa["rmse_tail"] <= 2e-4, f"{fa['rmse_tail']:.2e}"),
+        ("peer_task, every MPC with `r_per_inertia` off: APRMPC IAFV ≤ 3.8e3",
+         fa["iafv"] <= 3.8e3, f"{fa['iafv']:.0f} (MPC: {fm['iafv']:.0f}, "
+         f"{fm['rmse_tail']:.2e} rad; ratio {fa['iafv'] / fm['iafv']:.2f})"),
     ]
     out += ["\n## Issue 10's targets\n", "| target | verdict | measured |", "|---|---|---|"]
     out += [f"| {name} | {'PASS' if ok else 'MISS'} | {val} |" for name, ok, val in checks]
