@@ -14,15 +14,15 @@ pid-fair  ``bandwidth = ω`` (triple pole at −ω)
 ========= ==============================================================================
 
 (the paper's PID has fixed gains and is unstable on this arm). Further paths sweep the same
-``ω`` with settings held elsewhere, for the controllers that have them: the bias filter at
-its default bandwidth, ``bias_bandwidth = 20``, or at 40 (APRMPC and offset-free MPC alike:
-on the first path a slow feedback loop also gets a slow bias, which then leaves friction and
-the link's mass error uncorrected); the input weight alone, ``r_weight = q_weight / ω⁴`` with
-the ancillary loop (and so the terminal weight and set) at its default, and the bias at 20
-or at 40 rad/s (the MPCs: "R"); APRMPC with its parameters alone, ``bias = False``, on the
-first path's ancillary loop and input weight ("no bias") or on the input weight alone ("R,
-no bias"; offset-free MPC without its bias is MPC); computed torque underdamped,
-``Kd = 1.4 ω`` (ζ = 0.7).
+``ω`` with settings held elsewhere, for the controllers that have them (:data:`MPC_PATHS`,
+APRMPC and offset-free MPC alike): the bias filter at its default bandwidth,
+``bias_bandwidth = 20``, at 40, 10 or 5 rad/s (on the first path a slow feedback loop also
+gets a slow bias, which then leaves friction and the link's mass error uncorrected); the
+input weight alone, ``r_weight = q_weight / ω⁴`` with the ancillary loop (and so the
+terminal weight and set) at its default, and the bias at 20 or at 40 rad/s (the MPCs: "R");
+APRMPC with its parameters alone, ``bias = False``, on the first path's ancillary loop and
+input weight ("no bias") or on the input weight alone ("R, no bias"; offset-free MPC
+without its bias is MPC); computed torque underdamped, ``Kd = 1.4 ω`` (ζ = 0.7).
 A controller's frontier is the lower envelope of its points on all its paths; dominance is
 checked against every APRMPC point. Below
 ``1/((Np − 1) T_s)`` APRMPC's terminal set does not exist for its ``W`` and it runs with the
@@ -58,15 +58,18 @@ SECTIONS = {"disturbed": ("disturbed", False), "payload_pickup": ("payload_picku
 Q_WEIGHT = 1e4
 
 
-#: each controller's knob paths (the first is the docstring's table; the second, where there
-#: is one, keeps another of its settings elsewhere: the bias filter at its default bandwidth,
-#: computed torque underdamped)
-PATHS = {"aprmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40",
-                    "no bias", "R, no bias"),
-         "ofmpc": ("ω_b = ω", "ω_b = 20", "R, ω_b = 20", "R, ω_b = 40", "ω_b = 40"),
+#: the MPCs' knob paths: path -> (the bias filter's bandwidth: "ω" the loop's, a number
+#: [rad/s], or None for no bias; whether the ancillary loop (and so the terminal weight and
+#: set) follows ω, or stays at its default with the input weight alone swept: "R")
+MPC_PATHS = {"ω_b = ω": ("ω", True), "ω_b = 20": (20.0, True), "R, ω_b = 20": (20.0, False),
+             "R, ω_b = 40": (40.0, False), "ω_b = 40": (40.0, True), "ω_b = 5": (5.0, True),
+             "ω_b = 10": (10.0, True), "no bias": (None, True), "R, no bias": (None, False)}
+#: each controller's knob paths (the first is the docstring's table; offset-free MPC without
+#: its bias is MPC)
+PATHS = {"aprmpc": tuple(MPC_PATHS),
+         "ofmpc": tuple(k for k, (b, _) in MPC_PATHS.items() if b is not None),
          "mpc": ("", "R"),
          "ctc": ("ζ = 1", "ζ = 0.7"), "pid-fair": ("",)}
-BIAS_DEFAULT = 20.0  # MPCSettings.bias_bandwidth [rad/s]
 
 
 def knob(controller: str, w: float, path: str | None = None) -> dict:
@@ -75,19 +78,17 @@ def knob(controller: str, w: float, path: str | None = None) -> dict:
     paths = PATHS.get(controller, ())
     if path is not None and path not in paths:
         raise ValueError(f"{controller}: no knob path {path!r}; paths are {paths}")
-    i = 0 if path is None else paths.index(path)
+    path = paths[0] if path is None and paths else path
     r = {"r_weight": Q_WEIGHT / w**4}
-    if controller == "aprmpc" and i >= 5:  # the parameters alone, no bias (PATHS)
-        return {**r, "bias": False} if i == 6 else {**r, "bias": False, "kf_bandwidth": w}
     if controller in ("aprmpc", "ofmpc"):
-        bias = (w, BIAS_DEFAULT, BIAS_DEFAULT, 2 * BIAS_DEFAULT, 2 * BIAS_DEFAULT)[i]  # PATHS
-        if i in (2, 3):  # the input weight alone: the ancillary loop at its default
-            return {**r, "bias_bandwidth": bias}
-        return {**r, "bias_bandwidth": bias, "kf_bandwidth": w}
+        bias, loop = MPC_PATHS[path]
+        out = {**r, "bias": False} if bias is None else {
+            **r, "bias_bandwidth": w if bias == "ω" else bias}
+        return {**out, "kf_bandwidth": w} if loop else out
     if controller == "mpc":
-        return r if i == 1 else {**r, "kf_bandwidth": w}
+        return r if path == "R" else {**r, "kf_bandwidth": w}
     if controller == "ctc":
-        return {"kp": w * w, "kd": 2.0 * (0.7 if i == 1 else 1.0) * w}
+        return {"kp": w * w, "kd": 2.0 * (0.7 if path == "ζ = 0.7" else 1.0) * w}
     if controller == "pid-fair":
         return {"bandwidth": w}
     raise ValueError(f"no smoothness knob for controller {controller!r}")
@@ -183,7 +184,19 @@ def dominance(rows: list[dict]) -> list[dict]:
     return out
 
 
+def envelope(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The lower-left envelope (Pareto front) of ``(iafv, rmse)`` points: those no other
+    point is at least as good as in both, by increasing IAFV."""
+    out: list[tuple[float, float]] = []
+    for x, y in sorted(points):
+        if not out or y < out[-1][1]:
+            out.append((x, y))
+    return out
+
+
 def _plot(rows: list[dict], scenario: str, path: Path) -> None:
+    """Every point of a controller (all its paths) faint, its frontier (the envelope) as a
+    line: one curve per controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -191,23 +204,22 @@ def _plot(rows: list[dict], scenario: str, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
     for i, c in enumerate(CONTROLLERS):
-        for j, kp in enumerate(PATHS[c]):
-            pts = sorted((r["w"], r["iafv_tail"], r["rmse_tail"]) for r in rows
-                         if r["controller"] == c and r["path"] == kp
-                         and r["status"] == "complete")
-            if not pts:
-                continue
-            _, x, y = zip(*pts, strict=True)
-            ax.plot(x, y, ("o-", "s--", "^:", "v-.", "D-", "P--", "X:")[j], color=f"C{i}",
-                    ms=4 if j == 0 else 3, label=c + (f" ({kp})" if kp else ""),
-                    lw=2.2 if c == "aprmpc" else 1.2)
+        pts = [(r["iafv_tail"], r["rmse_tail"]) for r in rows
+               if r["controller"] == c and r["status"] == "complete"]
+        if not pts:
+            continue
+        x, y = zip(*pts, strict=True)
+        ax.plot(x, y, ".", color=f"C{i}", ms=3, alpha=0.35)
+        ex, ey = zip(*envelope(pts), strict=True)
+        ax.plot(ex, ey, "o-", color=f"C{i}", ms=3.5, lw=2.2 if c == "aprmpc" else 1.3,
+                label=f"{c} ({len(PATHS[c])} path{'s' if len(PATHS[c]) > 1 else ''})")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("IAFV over the tail [N·m]")
     ax.set_ylabel("tail RMSE [rad]")
     ax.set_title(f"accuracy–smoothness frontier · three_link · {scenario}")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(title="frontier (line); every point (dots)", fontsize=8, title_fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
