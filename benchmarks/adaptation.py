@@ -94,6 +94,11 @@ def run_one(spec: dict) -> dict:
     return row
 
 
+def _options(v: str) -> str:
+    """Variant ``v``'s settings, as code."""
+    return ", ".join(f"`{k}={val!r}`" for k, val in OPTIONS[v].items())
+
+
 def _variant_checks(by: dict, ratios: dict, v: str) -> list[tuple[str, bool, str]]:
     """The payload pick-up's targets for APRMPC variant ``v`` against offset-free MPC at its
     defaults, both on the measurement."""
@@ -199,13 +204,14 @@ def main(argv: list[str] | None = None) -> int:
                        f"{r['iafv_tail']:.0f} | {term} | {mass} |")
     ratios = {}  # sensing -> metric -> APRMPC / offset-free MPC per seed
     for how in (*SENSING, *VARIANTS):
+        # APRMPC sensing ``how`` (or variant ``how`` on the measurement) against offset-free
+        # MPC at its defaults sensing the same way
+        sensing, variant = (how, None) if how in SENSING else ("raw", how)
         pairs: dict = {}
-        for r in seed_rows:  # a variant's APRMPC against offset-free MPC on the measurement
-            if r.get("variant") == how:
-                pairs.setdefault(r["seed"], {})["aprmpc"] = r
-            elif r["sensing"] == (how if how in SENSING else "raw") and not r.get("variant"):
-                if how in SENSING or r["controller"] == "ofmpc":
-                    pairs.setdefault(r["seed"], {})[r["controller"]] = r
+        for r in seed_rows:
+            if r["sensing"] == sensing and r.get("variant") == (
+                    variant if r["controller"] == "aprmpc" else None):
+                pairs.setdefault(r["seed"], {})[r["controller"]] = r
         ratios[how] = {key: np.array([p["aprmpc"][key] / p["ofmpc"][key]
                                       for p in pairs.values()])
                        for key in ("iafv", "iafv_tail", "rmse_tail")}
@@ -235,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         ("payload pick-up: mass within 10 % from 2 s after the pickup",
          pa.get("mass_err_2s", 1.0) <= 0.10, f"worst {100 * pa.get('mass_err_2s', 1.0):.1f} %"),
         *payload("told"), *payload("auto"),
-        *[(f"payload pick-up, APRMPC {v} (`bias=False`, not the default): {part}", ok, val)
+        *[(f"payload pick-up, APRMPC {v} ({_options(v)}, not the default): {part}", ok, val)
           for v in VARIANTS for part, ok, val in _variant_checks(by, ratios, v)],
         ("peer_task: APRMPC tail RMSE ≤ 2e-4 rad", ta["rmse_tail"] <= 2e-4,
          f"{ta['rmse_tail']:.2e}"),
