@@ -80,7 +80,13 @@ double Estimator::forgetting(const Vec& y) {
   e /= n;
   e_fast += s.a_fast * (e - e_fast);
   if (updates > 20 && e_fast > s.change_ratio * e_slow) {
-    if (hold == 0) changes += 1;
+    if (hold == 0) {
+      changes += 1;
+      if (s.change_reset) {  // covariance resetting: back to the prior P0
+        P.setZero();
+        for (int i = 0; i < s.p; ++i) P(i, i) = s.p0_diag[i];
+      }
+    }
     hold = std::max<long>(1, s.hold_steps);
   } else {
     e_slow += updates > 0 ? s.a_slow * (e - e_slow) : e;

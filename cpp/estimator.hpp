@@ -20,6 +20,7 @@ struct EstimatorSpec {
   int n = 0, p = 0, order = 1, hold_steps = 1, block = 0;  // block: 0 none, 1 payload, 2 bodies
   double Ts = 0.01, forget_slow = 1, forget_fast = 1, change_ratio = 25, floor_ratio = 4, a_fast = 0, a_slow = 0;
   bool has_bias = true;
+  bool change_reset = false;  // reset the covariance to the prior at a detected change
   // the bias guard (InertialEstimator._watch): on, the accumulated excess that trips it
   // [samples], the average's factor and the squared swing; its unit per joint, the samples
   // within which a reversal counts and the reversals that trip it

@@ -259,6 +259,7 @@ Hotpath::Hotpath(nb::dict d) {
     es.forget_slow = f64(d, "est_forget_slow");
     es.forget_fast = f64(d, "est_forget_fast");
     es.change_ratio = f64(d, "est_change_ratio");
+    es.change_reset = flag(d, "est_change_reset");
     es.floor_ratio = f64(d, "est_floor_ratio");
     es.a_fast = f64(d, "est_a_fast");
     es.a_slow = f64(d, "est_a_slow");

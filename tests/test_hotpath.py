@@ -164,6 +164,8 @@ def test_the_bias_guard_trips_at_the_same_step_on_both_backends(ext, arms, estim
     ("three_link", "payload_pickup", 3.5, {}),
     ("three_link", "payload_pickup", 3.5, {"Np": 40}),
     ("three_link", "payload_pickup", 3.5, {"adapt": "payload_com"}),
+    ("three_link", "payload_pickup", 3.5, {"change_reset": True}),
+    ("ur5", "payload_release", 6.0, {"change_reset": True, "adapt": "payload_com"}),
     ("three_link", "disturbed", 1.0, {"adapt": "all"}),
     ("three_link", "disturbed", 1.0, {"estimator": "bias"}),
     ("three_link", "disturbed", 1.0, {"estimator": "none"}),
@@ -183,6 +185,8 @@ def test_scenarios_horizons_and_estimators_step_the_same(ext, arms, name, scenar
     if scenario == "payload_pickup":
         # the estimate was written into the model and the horizon's rows recomputed
         assert cp.table.computed > round(duration / TS) + cp.Np
+    if settings.get("change_reset"):
+        assert cp.inertial.changes >= 1  # the reset was exercised
 
 
 @pytest.mark.parametrize(("name", "scenario", "duration", "settings"), [

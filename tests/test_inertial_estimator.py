@@ -248,6 +248,32 @@ def test_adaptation_beats_the_bias_alone_on_a_payload(three_link):
     assert after[0] <= after[1]
 
 
+@pytest.mark.parametrize("arm", ["three_link", "ur5", "panda"])
+def test_covariance_resetting_identifies_a_payload_in_a_tenth_of_a_second(robots, arm):
+    """With ``change_reset`` the payload's mass is within 10 % of the truth 0.1 s after the
+    pick-up (measured: within 0.2 % after 0.05 s) and stays there; without it the
+    covariance regrows by forgetting only, and 0.1 s after the pick-up the estimate is
+    still below half the truth (measured: 3 %, a second to converge)."""
+    robot = robots[arm]
+    ref = aprmpc.default_reference(robot)
+    cfg = aprmpc.make_scenario("payload_pickup", robot).config
+    for reset in (True, False):
+        ctrl = aprmpc.APRMPC(robot, ref, change_reset=reset)
+        plant = aprmpc.Plant(robot, cfg)
+        x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]))
+        mass = []
+        for k in range(500):
+            x = plant.step(ctrl.step(k * TS, x), TS)
+            mass.append(ctrl.inertial.masses()[0])
+        t = TS * np.arange(1, len(mass) + 1)
+        late = np.array(mass)[t >= 3.1]
+        assert ctrl.inertial.changes >= 1
+        if reset:
+            assert np.all(np.abs(late - cfg.payload_mass) <= 0.1 * cfg.payload_mass)
+        else:
+            assert late[0] < 0.5 * cfg.payload_mass
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("arm", ["three_link", "ur5", "panda"])
 def test_without_the_bias_a_payload_is_tracked_by_the_parameters_alone(robots, arm):

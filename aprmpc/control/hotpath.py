@@ -312,7 +312,7 @@ def _estimator_spec(est, Ts: float) -> dict:
         "est_hold_steps": max(1, round(est.change_hold / est.Ts)),
         "est_block": 0 if block is None else (1 if isinstance(block, PayloadBlock) else 2),
         "est_forget_slow": float(est._forget_slow), "est_forget_fast": float(est._forget_fast),
-        "est_change_ratio": float(est.change_ratio),
+        "est_change_ratio": float(est.change_ratio), "est_change_reset": bool(est.change_reset),
         "est_floor_ratio": FLOOR_RATIO, "est_a_fast": float(est._a_fast),
         "est_a_slow": float(est._a_slow),
         "est_cols": [int(c) for c in est.cols], "est_rest": [int(c) for c in est.rest],

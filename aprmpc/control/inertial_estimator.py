@@ -320,6 +320,11 @@ class InertialEstimator:
         times the fast one, so a start-up transient does not hide a later change.
     change_hold : float
         How long [s] the short memory is kept after a detection.
+    change_reset : bool
+        At a detection, also reset the parameters' covariance to the prior ``P0``
+        (covariance resetting): the estimate then follows the change in a few samples
+        rather than after the covariance has regrown by forgetting (about a second from a
+        converged estimate).
     bias : bool
         Estimate the bias ``b``.
     bias_bandwidth : float
@@ -344,7 +349,8 @@ class InertialEstimator:
 
     def __init__(self, model: pin.Model, block: PayloadBlock | BodyBlock | None, Ts: float,
                  *, memory: float = 1.0, change_memory: float | None = None,
-                 change_ratio: float = 25.0, change_hold: float = 0.5, bias: bool = True,
+                 change_ratio: float = 25.0, change_hold: float = 0.5,
+                 change_reset: bool = False, bias: bool = True,
                  bias_bandwidth: float = 20.0, bias_order: int = 2, bias_guard: bool = True,
                  guard_hold: float = 0.75, bias_bound: np.ndarray, noise: np.ndarray,
                  guard_unit: np.ndarray | None = None) -> None:
@@ -385,6 +391,7 @@ class InertialEstimator:
             raise ValueError(f"change_memory must be in [Ts, memory], got {change_memory}")
         self._forget_fast = 1.0 / (1.0 - Ts / cm)
         self.change_ratio, self.change_hold = float(change_ratio), float(change_hold)
+        self.change_reset = bool(change_reset)
         self._a_fast, self._a_slow = 1.0 - np.exp(-1.0 / 3.0), Ts / 2.0
         std = block.std if block is not None else np.zeros(0)
         self.P0 = np.diag(std**2)
@@ -474,6 +481,8 @@ class InertialEstimator:
         if self.updates > 20 and self._e_fast > self.change_ratio * self._e_slow:
             if self._hold == 0:
                 self.changes += 1
+                if self.change_reset:
+                    self.P[:] = self.P0
             self._hold = max(1, round(self.change_hold / self.Ts))
         else:
             # the slow average learns only while no change is detected, and never stays

@@ -94,6 +94,12 @@ class MPCSettings:
     param_memory, change_memory : float
         Forgetting memories [s] of the parameters: while nothing changes, and for half a
         second after a change is detected (a jump of the residual's energy).
+    change_reset : bool
+        At a detected change also reset the parameters' covariance to their prior
+        (covariance resetting), so the estimate follows a payload picked up or released
+        within a few samples instead of about a second. Off by default: it makes the
+        seconds after a pick-up 1.5-3.7x more accurate on eleven arms, and those after a
+        release up to 3.8x less (docs/ARCHITECTURE.md).
     bias_bandwidth : float
         Bandwidth ``ω_b`` [rad/s] of the bias filter.
     bias_order : {1, 2, 3}
@@ -206,6 +212,7 @@ class MPCSettings:
     adapt: str | tuple = "payload"
     param_memory: float = 3.0
     change_memory: float = 0.2
+    change_reset: bool = False
     bias_bandwidth: float = 20.0
     bias_order: int = 2
     bias: bool = True
@@ -828,6 +835,7 @@ class RobustAdaptiveMPC(Controller):
             self.inertial = InertialEstimator(
                 self.robot.model, block, self.Ts, memory=s.param_memory,
                 change_memory=min(s.change_memory, s.param_memory),
+                change_reset=s.change_reset,
                 bias=s.estimates_bias, bias_bandwidth=s.bias_bandwidth,
                 bias_order=s.bias_order, bias_guard=s.bias_guard,
                 guard_hold=max(s.bias_guard_hold, self.Ts),

@@ -104,6 +104,7 @@ MPC_OPTIONS = {
     "adapt": "payload",       # a point-mass payload at the end effector
     "param_memory": 3.0,      # [s] forgetting memory while nothing changes
     "change_memory": 0.2,     # [s] ... for half a second after a detected change
+    "change_reset": False,    # no covariance resetting at a detected change
     "bias_bandwidth": 20.0,   # [rad/s] bias filter
     "bias_order": 2,          # the bias and its rate (a ramp)
     "bias": True,
