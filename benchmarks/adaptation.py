@@ -34,7 +34,7 @@ NOISY = ("payload_pickup", "payload_release")  # the scenarios with measurement 
 SENSING = {"raw": "", "told": " (told noise)", "auto": " (estimated noise)"}
 SEEDS = range(10)
 #: APRMPC variants beside its defaults (a setting, not the default; the label of their rows)
-VARIANTS = {"no bias": {"bias": False}}
+VARIANTS = {"no bias": {"bias": False}, "covariance reset": {"change_reset": True}}
 #: the MPCs on ``peer_task`` with the input weight in torque units, ``R = r_weight``: the
 #: weighting of the version issue 10 measured (``r_per_inertia`` came in 52630f7; that version
 #: had ``r_weight = 1e-4`` and another ancillary law, so neither setting reproduces its MPC)
@@ -171,7 +171,9 @@ def main(argv: list[str] | None = None) -> int:
            "filters with it.\n",
            "Rows *(no bias)*: APRMPC with its parameters alone (`bias=False`, a setting "
            "and not the default): what the bias adds where the parameters explain the arm, "
-           "and what it is needed for where they do not. Rows *(r_per_inertia off)* "
+           "and what it is needed for where they do not. Rows *(covariance reset)*: APRMPC "
+           "resetting its parameters' covariance to the prior at a detected change "
+           "(`change_reset=True`, not the default). Rows *(r_per_inertia off)* "
            "(`peer_task`): the MPCs with their input weight in torque units, `R = r_weight`, "
            "the weighting of the version issue 10 measured; the default `R = r_weight / "
            "M_ii²` came later and makes the paper's heavy shoulder and elbow faster loops. "
