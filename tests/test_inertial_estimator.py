@@ -174,18 +174,24 @@ def test_link_estimate_does_not_run_off_at_low_bandwidth(three_link):
 
 
 # ---------------------------------------------------------------- in closed loop
+def _mass_track(ctrl, config: aprmpc.PlantConfig, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``ctrl`` in closed loop on a plant of ``config`` from its reference's start, at rest:
+    the times [s] after each step and the payload mass estimate [kg] there."""
+    ref, robot = ctrl.reference, ctrl.robot
+    plant = aprmpc.Plant(robot, config)
+    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]))
+    mass = []
+    for k in range(steps):
+        x = plant.step(ctrl.step(k * TS, x), TS)
+        mass.append(ctrl.inertial.masses()[0])
+    return TS * np.arange(1, steps + 1), np.array(mass)
+
+
 @pytest.fixture(scope="module")
 def pickup(three_link):
     """APRMPC on the payload pick-up scenario (3 kg at t = 3 s), with its mass estimate."""
-    ref = aprmpc.default_reference(three_link)
-    ctrl = aprmpc.APRMPC(three_link, ref)
-    plant = aprmpc.Plant(three_link, aprmpc.make_scenario("payload_pickup", three_link).config)
-    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(3)]))
-    mass = []
-    for k in range(800):
-        x = plant.step(ctrl.step(k * TS, x), TS)
-        mass.append(ctrl.inertial.masses()[0])
-    return np.array(mass)
+    ctrl = aprmpc.APRMPC(three_link, aprmpc.default_reference(three_link))
+    return _mass_track(ctrl, aprmpc.make_scenario("payload_pickup", three_link).config, 800)[1]
 
 
 def test_payload_mass_converges_within_two_seconds_of_the_pickup(pickup):
@@ -203,17 +209,9 @@ def test_a_released_payload_is_seen_as_a_change_and_forgotten(robots, arm):
     seconds: it once did, and the estimate then decayed with the 3 s memory, 0.44 kg of 3 kg
     left at 10 s) and the estimate is below 10 % of the payload 2 s after the release."""
     robot = robots[arm]
-    ref = aprmpc.default_reference(robot)
     cfg = aprmpc.make_scenario("payload_release", robot).config
-    ctrl = aprmpc.APRMPC(robot, ref)
-    plant = aprmpc.Plant(robot, cfg)
-    x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]))
-    mass = []
-    for k in range(700):
-        x = plant.step(ctrl.step(k * TS, x), TS)
-        mass.append(ctrl.inertial.masses()[0])
-    t = TS * np.arange(1, len(mass) + 1)
-    mass = np.array(mass)
+    ctrl = aprmpc.APRMPC(robot, aprmpc.default_reference(robot))
+    t, mass = _mass_track(ctrl, cfg, 700)
     assert ctrl.inertial.changes >= 1
     assert np.all(np.abs(mass[(t > 3.0) & (t < 5.0)] - cfg.payload_mass)
                   <= 0.1 * cfg.payload_mass)
@@ -255,18 +253,11 @@ def test_covariance_resetting_identifies_a_payload_in_a_tenth_of_a_second(robots
     covariance regrows by forgetting only, and 0.1 s after the pick-up the estimate is
     still below half the truth (measured: 3 %, a second to converge)."""
     robot = robots[arm]
-    ref = aprmpc.default_reference(robot)
     cfg = aprmpc.make_scenario("payload_pickup", robot).config
     for reset in (True, False):
-        ctrl = aprmpc.APRMPC(robot, ref, change_reset=reset)
-        plant = aprmpc.Plant(robot, cfg)
-        x = plant.reset(np.concatenate([ref(0.0)[0], np.zeros(robot.nv)]))
-        mass = []
-        for k in range(500):
-            x = plant.step(ctrl.step(k * TS, x), TS)
-            mass.append(ctrl.inertial.masses()[0])
-        t = TS * np.arange(1, len(mass) + 1)
-        late = np.array(mass)[t >= 3.1]
+        ctrl = aprmpc.APRMPC(robot, aprmpc.default_reference(robot), change_reset=reset)
+        t, mass = _mass_track(ctrl, cfg, 500)
+        late = mass[t >= 3.1]
         assert ctrl.inertial.changes >= 1
         if reset:
             assert np.all(np.abs(late - cfg.payload_mass) <= 0.1 * cfg.payload_mass)
