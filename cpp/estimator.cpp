@@ -55,6 +55,7 @@ Estimator::Estimator(const EstimatorSpec& spec, PyObject* nominal_model)
   theta = Vec::Zero(p);
   P = RowMat::Zero(p, p);
   bstate = RowMat::Zero(s.order, n);
+  b_hold = RowMat::Zero(s.order, n);
   pi = Vec::Zero(static_cast<int>(s.cols.size()));
   dpi = RowMat::Zero(static_cast<int>(s.cols.size()), p);
 }
@@ -85,6 +86,7 @@ double Estimator::forgetting(const Vec& y) {
       if (s.change_reset) {  // covariance resetting: back to the prior P0
         P.setZero();
         for (int i = 0; i < s.p; ++i) P(i, i) = s.p0_diag[i];
+        b_hold = bstate;  // the bias before this update, held through the change
       }
     }
     hold = std::max<long>(1, s.hold_steps);
@@ -215,6 +217,7 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
       for (int r = 0; r < o; ++r) bstate(r, i) += s.L[r] * e;
       bstate(0, i) = std::min(std::max(bstate(0, i), -s.bias_bound[i]), s.bias_bound[i]);
     }
+    if (s.change_reset && hold > 0) bstate = b_hold;  // the parameters take the change alone
     if (s.guard) watch();
   }
   updates += 1;

@@ -324,7 +324,10 @@ class InertialEstimator:
         At a detection, also reset the parameters' covariance to the prior ``P0``
         (covariance resetting): the estimate then follows the change in a few samples
         rather than after the covariance has regrown by forgetting (about a second from a
-        converged estimate).
+        converged estimate). While the short memory is kept the bias then holds its value
+        from before the change: the parameters take the change alone. With a bias and a
+        reset estimate both following it, and the hand-over between them, the seconds
+        after a release tracked up to 3.8x worse than without the reset.
     bias : bool
         Estimate the bias ``b``.
     bias_bandwidth : float
@@ -403,6 +406,7 @@ class InertialEstimator:
         """Back to the nominal parameters, zero bias and the prior covariance."""
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
         self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
+        self._b_hold = np.zeros_like(self._bstate)  # the bias held through a change
         self._bias = self._bstate[0]
         # the guard (rows): mean squared change per sample / b̄², its accumulated excess
         # over GUARD_SWING², the last bias; the last end of ±unit the bias arrived at (±1,
@@ -483,6 +487,7 @@ class InertialEstimator:
                 self.changes += 1
                 if self.change_reset:
                     self.P[:] = self.P0
+                    self._b_hold[:] = self._bstate  # before this update touches it
             self._hold = max(1, round(self.change_hold / self.Ts))
         else:
             # the slow average learns only while no change is detected, and never stays
@@ -568,6 +573,8 @@ class InertialEstimator:
             e = y - st[0]
             st += np.multiply.outer(self._L, e)
             np.clip(st[0], -self.bias_bound, self.bias_bound, out=st[0])
+            if self.change_reset and self._hold > 0:
+                st[:] = self._b_hold  # the parameters take the change alone
             if self.bias_guard:
                 self._watch()
         self.updates += 1

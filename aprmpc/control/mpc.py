@@ -97,9 +97,9 @@ class MPCSettings:
     change_reset : bool
         At a detected change also reset the parameters' covariance to their prior
         (covariance resetting), so the estimate follows a payload picked up or released
-        within a few samples instead of about a second. Off by default: it makes the
-        seconds after a pick-up 1.5-3.7x more accurate on eleven arms, and those after a
-        release up to 3.8x less (docs/ARCHITECTURE.md).
+        within a few samples instead of about a second, the bias held meanwhile. Off by
+        default: it makes the 2 s after a pick-up 1.8-4.2x more accurate on eleven arms,
+        but those after a release 1.2-1.6x less on two of them (docs/ARCHITECTURE.md).
     bias_bandwidth : float
         Bandwidth ``ω_b`` [rad/s] of the bias filter.
     bias_order : {1, 2, 3}
