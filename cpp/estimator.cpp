@@ -55,7 +55,6 @@ Estimator::Estimator(const EstimatorSpec& spec, PyObject* nominal_model)
   theta = Vec::Zero(p);
   P = RowMat::Zero(p, p);
   bstate = RowMat::Zero(s.order, n);
-  b_hold = RowMat::Zero(s.order, n);
   pi = Vec::Zero(static_cast<int>(s.cols.size()));
   dpi = RowMat::Zero(static_cast<int>(s.cols.size()), p);
 }
@@ -86,7 +85,6 @@ double Estimator::forgetting(const Vec& y) {
       if (s.change_reset) {  // covariance resetting: back to the prior P0
         P.setZero();
         for (int i = 0; i < s.p; ++i) P(i, i) = s.p0_diag[i];
-        b_hold = bstate;  // the bias before this update, held through the change
       }
     }
     hold = std::max<long>(1, s.hold_steps);
@@ -131,6 +129,7 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
   }
   double* b = bstate.data();  // row 0: the bias
   const bool bias_on = s.has_bias && tripped_at < 0;  // InertialEstimator.bias_active
+  bool held = false;  // a detected change holds the bias (change_reset)
   for (int i = 0; i < n; ++i) last_residual[i] = y_[i] - b[i];
   if (p) {
     double* H = H_.data();
@@ -169,6 +168,9 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
         P(a, c) -= acc;
       }
     P *= forgetting(y_);
+    // covariance resetting: the bias stays as it was while the parameters take the change
+    // alone (no hand-over, no filter step)
+    held = s.change_reset && hold > 0;
     bool over = false;
     for (int i = 0; i < p; ++i) {
       const double d = P(i, i);
@@ -199,10 +201,10 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
         dacc += YS[i * pc + j] * (pi[j] - pi_old_[j]);
       }
       y_[i] = (tau[i] - known_[i]) - acc;
-      if (bias_on) b[i] -= dacc;  // the hand-over: what the parameters now explain
+      if (bias_on && !held) b[i] -= dacc;  // the hand-over: what the parameters now explain
     }
   }
-  if (bias_on) {
+  if (bias_on && !held) {
     const int o = s.order;
     for (int c = 0; c < n; ++c) {  // st = F st, at the middle of this sample
       for (int r = 0; r < o; ++r) {
@@ -217,9 +219,8 @@ void Estimator::update(const double* x0, const double* x1, const double* tau) {
       for (int r = 0; r < o; ++r) bstate(r, i) += s.L[r] * e;
       bstate(0, i) = std::min(std::max(bstate(0, i), -s.bias_bound[i]), s.bias_bound[i]);
     }
-    if (s.change_reset && hold > 0) bstate = b_hold;  // the parameters take the change alone
-    if (s.guard) watch();
   }
+  if (bias_on && s.guard) watch();
   updates += 1;
 }
 

@@ -47,7 +47,6 @@ class Estimator {
   // state (InertialEstimator's attributes)
   Vec theta, pi, last_residual;
   RowMat P, dpi, bstate;                  // bstate: (order, n); row 0 is the bias
-  RowMat b_hold;                          // the bias held through a change (change_reset)
   double e_fast = 0, e_slow = 0;
   long updates = 0, changes = 0, hold = 0;
   RowMat guard;           // (6, n): InertialEstimator._guard's rows

@@ -296,7 +296,6 @@ Hotpath::Hotpath(nb::dict d) {
     est_->theta = vec(d, "est_theta", es.p);
     est_->P = mat(d, "est_P", es.p, es.p);
     est_->bstate = mat(d, "est_bstate", es.order, n);
-    est_->b_hold = mat(d, "est_b_hold", es.order, n);
     est_->pi = vec(d, "est_pi", pcs);
     est_->dpi = mat(d, "est_dpi", pcs, es.p);
     est_->e_fast = f64(d, "est_e_fast");

@@ -320,7 +320,6 @@ def _estimator_spec(est, Ts: float) -> dict:
         "est_p0_diag": _f(est._p0_diag), "est_bias_bound": _f(est.bias_bound),
         "est_F": _f(est._F), "est_L": _f(est._L),
         "est_theta": est.theta, "est_P": est.P, "est_bstate": est._bstate, "est_pi": est._pi,
-        "est_b_hold": _f(est._b_hold),
         "est_dpi": _f(est._dpi), "est_last_residual": est.last_residual,
         "est_e_fast": float(est._e_fast), "est_e_slow": float(est._e_slow),
         "est_updates": int(est.updates), "est_changes": int(est.changes),

@@ -406,7 +406,6 @@ class InertialEstimator:
         """Back to the nominal parameters, zero bias and the prior covariance."""
         self.theta = (self.block.theta0 if self.block is not None else np.zeros(0)).copy()
         self._bstate = np.zeros((self.bias_order, self.n))  # b, ḃ, b̈ (rows)
-        self._b_hold = np.zeros_like(self._bstate)  # the bias held through a change
         self._bias = self._bstate[0]
         # the guard (rows): mean squared change per sample / b̄², its accumulated excess
         # over GUARD_SWING², the last bias; the last end of ±unit the bias arrived at (±1,
@@ -487,7 +486,6 @@ class InertialEstimator:
                 self.changes += 1
                 if self.change_reset:
                     self.P[:] = self.P0
-                    self._b_hold[:] = self._bstate  # before this update touches it
             self._hold = max(1, round(self.change_hold / self.Ts))
         else:
             # the slow average learns only while no change is detected, and never stays
@@ -536,6 +534,7 @@ class InertialEstimator:
             YS = Y[:, self.cols]
             y = y - YS @ self._pi  # the parameters' a-priori residual
         resid = y - self._bias
+        held = False
         if p:
             H = YS @ self._dpi
             theta, P = self.theta, self.P
@@ -552,6 +551,9 @@ class InertialEstimator:
             theta += step
             P -= G @ PH.T
             P *= self._forgetting(y)
+            # covariance resetting: the bias stays as it was while the parameters take the
+            # change alone (no hand-over, no filter step)
+            held = self.change_reset and self._hold > 0
             d = np.diag(P)
             over = d > self._p0_diag
             if over.any():
@@ -562,19 +564,18 @@ class InertialEstimator:
             pi_old = self._pi
             self._refresh()
             y = tau - known - YS @ self._pi  # what the new parameters leave
-            if self.bias_active:
+            if self.bias_active and not held:
                 # what the parameters now explain is no longer the bias's: hand it over
                 # at once, or bias and parameters would count it twice while the bias
                 # filter catches up
                 self._bstate[0] -= YS @ (self._pi - pi_old)
         if self.bias_active:
-            st = self._bstate
-            st[:] = self._F @ st  # the state at the middle of this sample
-            e = y - st[0]
-            st += np.multiply.outer(self._L, e)
-            np.clip(st[0], -self.bias_bound, self.bias_bound, out=st[0])
-            if self.change_reset and self._hold > 0:
-                st[:] = self._b_hold  # the parameters take the change alone
+            if not held:
+                st = self._bstate
+                st[:] = self._F @ st  # the state at the middle of this sample
+                e = y - st[0]
+                st += np.multiply.outer(self._L, e)
+                np.clip(st[0], -self.bias_bound, self.bias_bound, out=st[0])
             if self.bias_guard:
                 self._watch()
         self.updates += 1
