@@ -33,6 +33,11 @@ NOISY = ("payload_pickup", "payload_release")  # the scenarios with measurement 
 #: observer with the noise estimated (the label of its rows)
 SENSING = {"raw": "", "told": " (told noise)", "auto": " (estimated noise)"}
 SEEDS = range(10)
+#: when the payload scenarios change the plant [s] (aprmpc.sim.scenarios.make_scenario)
+CHANGE_AT = {"payload_pickup": 3.0, "payload_release": 5.0}
+#: the every-arm section: offset-free MPC and APRMPC at its defaults and in its variants
+ARM_RUNS = (("ofmpc", None), ("aprmpc", None), ("aprmpc", "no bias"),
+            ("aprmpc", "covariance reset"))
 #: APRMPC variants beside its defaults (a setting, not the default; the label of their rows)
 VARIANTS = {"no bias": {"bias": False}, "covariance reset": {"change_reset": True}}
 #: the MPCs on ``peer_task`` with the input weight in torque units, ``R = r_weight``: the
@@ -55,7 +60,7 @@ def run_one(spec: dict) -> dict:
     import aprmpc
 
     logging.getLogger("aprmpc").setLevel(logging.ERROR)
-    robot = aprmpc.load_robot("three_link")
+    robot = aprmpc.load_robot(spec.get("arm", "three_link"))
     ref = aprmpc.default_reference(robot)
     config = aprmpc.make_scenario(spec["scenario"], robot, seed=spec.get("seed", 0)).config
     sensing = spec.get("sensing", "raw")
@@ -67,7 +72,12 @@ def run_one(spec: dict) -> dict:
     plant = aprmpc.Plant(robot, config)
     rec = aprmpc.run(ctrl, plant, spec["duration"])
     m = rec.meta["metrics"]
+    if spec["scenario"] in CHANGE_AT:  # the error over the 2 s after the change
+        w = (rec.t >= CHANGE_AT[spec["scenario"]]) & (rec.t < CHANGE_AT[spec["scenario"]] + 2)
+        err = np.abs(rec.q_true[w] - rec.q_ref[w]).max(axis=1)
+        m = {**m, "rmse_change": float(np.sqrt(np.mean(err**2)))}
     row = dict(spec, status=rec.meta["status"], rmse_tail=m["rmse_tail"], iafv=m["iafv"],
+               rmse_change=m.get("rmse_change"),
                iafv_tail=m["iafv_tail"])
     if "terminal" in rec.extras:  # the steps that enforced the terminal set, over the tail
         row["terminal_tail"] = float(np.mean(rec.extras["terminal"][len(rec.t) // 2:]))
@@ -111,6 +121,35 @@ def _variant_checks(by: dict, ratios: dict, v: str) -> list[tuple[str, bool, str
     return out
 
 
+def _arm_section(arm_rows: dict) -> list[str]:
+    """The payload scenarios on every named arm: APRMPC without its bias against
+    offset-free MPC (IAFV), and with covariance resetting against its defaults (the error
+    over the 2 s after the change)."""
+    out = ["\n## The payload scenarios on every named arm\n",
+           "Seed 0, 10 s, each arm's default reference and scenario (the payload the same "
+           "share of the arm's mass). *IAFV, no bias / offset-free MPC*: APRMPC with "
+           "`bias=False` over offset-free MPC at its defaults, whole run. *After the change*: "
+           "the rms of the largest joint error over the 2 s after the pick-up or release, "
+           "APRMPC with `change_reset=True` over APRMPC at its defaults, and its IAFV over "
+           "the default's.\n",
+           "| arm | scenario | APRMPC tail RMSE [rad] | IAFV, no bias / offset-free MPC | "
+           "after the change: default [rad] | covariance reset / default | IAFV, covariance "
+           "reset / default |",
+           "|---|---|---|---|---|---|---|"]
+    for (arm, sc, c, v), r in arm_rows.items():
+        if (c, v) != ("aprmpc", None):
+            continue
+        o, nb = arm_rows[(arm, sc, "ofmpc", None)], arm_rows[(arm, sc, "aprmpc", "no bias")]
+        cr = arm_rows[(arm, sc, "aprmpc", "covariance reset")]
+        if any(x["status"] != "complete" for x in (r, o, nb, cr)):
+            out.append(f"| {arm} | {sc} | not complete | | | | |")
+            continue
+        out.append(f"| {arm} | {sc} | {r['rmse_tail']:.2e} | {nb['iafv'] / o['iafv']:.2f} | "
+                   f"{r['rmse_change']:.2e} | {cr['rmse_change'] / r['rmse_change']:.2f} | "
+                   f"{cr['iafv'] / r['iafv']:.2f} |")
+    return out
+
+
 def _atomic_text(path: Path, text: str) -> None:
     from aprmpc.records.atomic import atomic_write
 
@@ -151,10 +190,18 @@ def main(argv: list[str] | None = None) -> int:
     peer = {f"peer{k}-{c}": {"scenario": "peer_task", "controller": c, "duration": 10.0,
                              "seed": k}
             for k in SEEDS for c in ("aprmpc", "ofmpc", "mpc")}
+    import aprmpc
+
+    arms = {f"arm-{a}-{sc}-{c}-{v}": {"arm": a, "scenario": sc, "controller": c,
+                                      "variant": v, "duration": 10.0}
+            for a in aprmpc.KNOWN_ROBOTS for sc in NOISY for c, v in ARM_RUNS}
     specs.update(seeded)
     specs.update(peer)
+    specs.update(arms)
     done = map_runs(run_one, specs, workers=args.workers, schema=None, desc="adaptation")
-    rows = [done[k] for k in specs if k not in seeded and k not in peer]
+    rows = [done[k] for k in specs if k not in seeded and k not in peer and k not in arms]
+    arm_rows = {(r["arm"], r["scenario"], r["controller"], r["variant"]): r
+                for r in (done[k] for k in arms)}
     seed_rows = [done[k] for k in seeded]
     peer_rows = {(r["seed"], r["controller"]): r for r in (done[k] for k in peer)}
     by = {(r["scenario"], _label(r)): r for r in rows}
@@ -300,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
             f"| peer_task: APRMPC IAFV ≤ MPC's (the intent of the 3.8e3 target) | "
             f"{int((pt_iafv <= 1).sum())} of {nseed} | ratio {np.median(pt_iafv):.3f} "
             f"({pt_iafv.min():.3f}–{pt_iafv.max():.3f}) |"]
+    out += _arm_section(arm_rows)
     out.append("\n![payload estimate](figures/payload_estimate.png)\n")
     text = "\n".join(out) + "\n"
     _atomic_text(ROOT / "docs" / "ADAPTATION.md", text)

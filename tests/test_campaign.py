@@ -79,6 +79,25 @@ def test_default_campaign_file_parses_with_its_arms_and_controllers():
     assert s.duration == 8.0 and s.declare_w is False
 
 
+def test_the_change_reset_campaign_is_the_default_ones_aprmpc_with_covariance_resetting():
+    """campaigns/change_reset.toml plans the default campaign's APRMPC runs (the same
+    parameters per arm and index, so the two pair run by run) and builds APRMPC with
+    covariance resetting on."""
+    s = C.load_campaign(DEFAULT.with_name("change_reset.toml"))
+    d = C.load_campaign(DEFAULT)
+    assert s.controllers == ["aprmpc"] and (s.arms, s.seed, s.runs_per_arm) == (
+        d.arms, d.seed, d.runs_per_arm)
+    plan = {(r["arm"], r["index"]): r["params"] for r in C.plan_runs(s, 2).values()}
+    base = {(r["arm"], r["index"]): r["params"] for r in C.plan_runs(d, 2).values()
+            if r["controller"] == "aprmpc"}
+    assert len(plan) == 2 * len(s.arms) and plan == base
+    assert s.options["aprmpc"] == {"change_reset": True}
+    robot = worker._robot(s.arms[0])
+    ref = sampler.build_reference(robot, sampler.sample_params(s, s.arms[0], robot, 0))
+    assert aprmpc.make_controller("aprmpc", robot, ref, s.Ts,
+                                  **s.options["aprmpc"]).inertial.change_reset
+
+
 def test_the_auto_noise_campaign_is_the_default_one_with_the_noise_estimated():
     """campaigns/auto_noise.toml plans the default campaign's runs (the same parameters for
     every run id but the options), no controller is told the noise, and every controller
